@@ -1,0 +1,238 @@
+"""Finite atlases {beta_q, U_q} of SO(3), SO(2) and SE(3), with the closed forms of A_q = D beta_q(x) Pi(x).
+
+Every chart q of an atlas provides (notes sections 0 and 3):
+- the domain test ``x in U_q`` and the coordinates ``beta_q(x)``;
+- ``beta_q(e)``, the coordinates of the identity;
+- ``A_q(x) = D beta_q(x) Pi(x)`` (dim x dim), which maps the body velocity xi of ``x_dot = Pi(x) xi`` (eq. 1)
+  to ``d beta_q / dt``, and its inverse in closed form. Every feedback law needs only A_q (Theorem 3: A_q is
+  non-singular on U_q).
+
+Charts are evaluated together: ``coordinates(x)`` returns beta of every chart, shape (..., Q, dim), and the
+domain mask (..., Q), because the jump rule (10) needs all of them. Outside U_q the coordinates are inf/nan and
+must not be used; the potential treats them as ``W = +inf`` (eq. 9).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+from . import so3
+
+_HALF_SQRT2 = np.sqrt(0.5)
+
+
+def _left_multiplication(a: np.ndarray) -> np.ndarray:
+    """The 4x4 matrix L(a) with ``L(a) b = a * b`` (Hamilton product)."""
+    w, x, y, z = a
+    return np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
+
+
+# quat(R_q) for R_0 = I and R_q = R(e_q, +pi/2), q = 1, 2, 3 (eqs. 35, 38), as left-multiplication matrices:
+# quat(M_q) = quat(R_q) * quat(Re).
+_CHART_QUATS = np.array([[1.0, 0, 0, 0]] + [[_HALF_SQRT2, *(_HALF_SQRT2 * np.eye(3)[i])] for i in range(3)])
+_CHART_LEFT = np.stack([_left_multiplication(p) for p in _CHART_QUATS])  # (4, 4, 4)
+
+
+def chart_quaternions(R: np.ndarray) -> np.ndarray:
+    """Quaternions of ``M_q = R_q R`` for the four SO(3) charts, shape (..., 4, 4) = (..., chart, quaternion)."""
+    p = so3.quat_from_matrix(R)
+    return np.einsum("qij,...j->...qi", _CHART_LEFT, p)
+
+
+class Atlas(ABC):
+    """A finite atlas of a matrix Lie group whose charts cover it (Assumption 1, eq. 7)."""
+
+    #: number of charts Q
+    n_charts: int
+    #: dimension n of the group
+    dim: int
+    #: ``beta_q(e)`` for every chart, shape (Q, dim)
+    beta_identity: np.ndarray
+
+    @abstractmethod
+    def coordinates(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(beta, in_domain)``: beta_q(x) of every chart (..., Q, dim) and the mask ``x in U_q`` (..., Q)."""
+
+    @abstractmethod
+    def jacobian(self, x: np.ndarray, q: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        """``A_q(x) = D beta_q(x) Pi(x)``, shape (..., dim, dim), given ``beta = beta_q(x)`` (..., dim)."""
+
+    @abstractmethod
+    def jacobian_inverse(self, x: np.ndarray, q: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        """``A_q(x)^-1`` in closed form, shape (..., dim, dim)."""
+
+
+class CayleyAtlas(Atlas):
+    """The Cayley atlas of SO(3), eqs. (35)-(37): four charts on ``M_q = R_q Re``.
+
+    ``beta_q = S^-1(C^-1(M_q)) = -tan(theta/2) n = -pv/p0`` (minus the Gibbs vector of M_q), computed from the
+    quaternion p of M_q (exact at angle pi, where the trace form fails). ``U_q = {p0(M_q) != 0}``.
+    ``beta_q(e) = 0, -e1, -e2, -e3``.  ``A = -(I - S(b) + b b^T) / 2`` and
+    ``A^-1 = -2 (I + S(b)) / (1 + |b|^2)`` with ``b = beta_q``.
+    """
+
+    n_charts = 4
+    dim = 3
+    beta_identity = np.vstack((np.zeros(3), -np.eye(3)))
+
+    def coordinates(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p = chart_quaternions(x)
+        p0 = p[..., 0]
+        valid = p0 != 0.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            beta = -p[..., 1:] / p0[..., None]
+        return beta, valid
+
+    def jacobian(self, x: np.ndarray, q: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        bbT = beta[..., :, None] * beta[..., None, :]
+        return -0.5 * (so3.IDENTITY - so3.hat(beta) + bbT)
+
+    def jacobian_inverse(self, x: np.ndarray, q: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        scale = -2.0 / (1.0 + np.einsum("...i,...i->...", beta, beta))
+        return scale[..., None, None] * (so3.IDENTITY + so3.hat(beta))
+
+
+class LogAtlas(Atlas):
+    """The logarithmic atlas of SO(3), eqs. (38)-(40): ``beta_q = M_pi(v) = v / (pi - |v|)``, ``v = S^-1(ln M_q)``.
+
+    v comes from the quaternion of M_q (``2 atan2(|pv|, |p0|) sign(p0) pv/|pv|``). ``U_q = {|v| < pi}``.
+    ``beta_q(e) = 0, +e1, +e2, +e3``. ``A = DM_pi(v) Jr^-1(v)``, ``A^-1 = Jr(v) (pi - r)(I - v v^T/(pi r))``,
+    with ``r = |v|`` and Jr the right Jacobian of SO(3). v is recovered from beta as ``pi beta / (1 + |beta|)``.
+    """
+
+    n_charts = 4
+    dim = 3
+    beta_identity = np.vstack((np.zeros(3), np.eye(3)))
+
+    def coordinates(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p = chart_quaternions(x)
+        valid = p[..., 0] != 0.0
+        v = so3.log_from_quat(p)
+        r = np.linalg.norm(v, axis=-1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            beta = v / (np.pi - r)[..., None]
+        return beta, valid
+
+    @staticmethod
+    def _rotation_vector(beta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        nb = np.linalg.norm(beta, axis=-1)
+        v = (np.pi / (1.0 + nb))[..., None] * beta
+        return v, np.pi * nb / (1.0 + nb)
+
+    @staticmethod
+    def _vvT_over_r(v: np.ndarray, r: np.ndarray) -> np.ndarray:
+        safe = np.where(r > 0.0, r, 1.0)
+        return (v[..., :, None] * v[..., None, :]) / safe[..., None, None]
+
+    def jacobian(self, x: np.ndarray, q: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        v, r = self._rotation_vector(beta)
+        small = r < 1e-4
+        safe = np.where(small, 1.0, r)
+        c = np.where(small, 1.0 / 12.0 + r**2 / 720.0,
+                     1.0 / safe**2 - (1.0 + np.cos(safe)) / (2.0 * safe * np.sin(safe)))
+        K = so3.hat(v)
+        jr_inv = so3.IDENTITY + 0.5 * K + c[..., None, None] * (K @ K)
+        d = np.pi - r
+        dm = so3.IDENTITY / d[..., None, None] + self._vvT_over_r(v, r) / (d**2)[..., None, None]
+        return dm @ jr_inv
+
+    def jacobian_inverse(self, x: np.ndarray, q: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        v, r = self._rotation_vector(beta)
+        small = r < 1e-4
+        safe = np.where(small, 1.0, r)
+        b = np.where(small, 0.5 - r**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+        c = np.where(small, 1.0 / 6.0 - r**2 / 120.0, (safe - np.sin(safe)) / safe**3)
+        K = so3.hat(v)
+        jr = so3.IDENTITY - b[..., None, None] * K + c[..., None, None] * (K @ K)
+        dm_inv = (np.pi - r)[..., None, None] * (so3.IDENTITY - self._vvT_over_r(v, r) / np.pi)
+        return jr @ dm_inv
+
+
+class AngleAtlas(Atlas):
+    """The atan2 atlas of SO(2), eqs. (47)-(49).
+
+    ``alpha_0`` is the angle in (-pi/2, 3pi/2) and ``alpha_1`` in (-3pi/2, pi/2);
+    ``beta_0 = a / ((a + pi/2)(3pi/2 - a))``, ``beta_1 = a / ((a + 3pi/2)(pi/2 - a))``.
+    ``U_0 = {R12 != 1}`` (misses only alpha = -pi/2), ``U_1 = {R21 != 1}`` (misses only +pi/2); ``beta_q(e) = 0``.
+    Since ``alpha_dot = w``, ``A_q = d beta_q / d alpha = (a^2 + 3 pi^2 / 4) / den_q^2 > 0``.
+    """
+
+    n_charts = 2
+    dim = 1
+    beta_identity = np.zeros((2, 1))
+    _SHIFT = np.array([0.5 * np.pi, 1.5 * np.pi])  # den_q = (a + shift_q)(2 pi - shift_q - a)
+
+    def chart_angles(self, x: np.ndarray) -> np.ndarray:
+        """``(alpha_0, alpha_1)`` of eq. (47), shape (..., 2)."""
+        a = np.arctan2(x[..., 1, 0], x[..., 0, 0])
+        a0 = np.where(a > -0.5 * np.pi, a, a + 2.0 * np.pi)
+        a1 = np.where(a < 0.5 * np.pi, a, a - 2.0 * np.pi)
+        return np.stack((a0, a1), axis=-1)
+
+    def _den(self, a: np.ndarray, shift: np.ndarray) -> np.ndarray:
+        return (a + shift) * (2.0 * np.pi - shift - a)
+
+    def coordinates(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        a = self.chart_angles(x)
+        valid = np.stack((x[..., 0, 1] != 1.0, x[..., 1, 0] != 1.0), axis=-1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            beta = a / self._den(a, self._SHIFT)
+        return beta[..., None], valid
+
+    def _derivative(self, x: np.ndarray, q: np.ndarray) -> np.ndarray:
+        a = np.take_along_axis(self.chart_angles(x), np.asarray(q)[..., None], axis=-1)[..., 0]
+        den = self._den(a, self._SHIFT[np.asarray(q)])
+        return (a**2 + 0.75 * np.pi**2) / den**2
+
+    def jacobian(self, x: np.ndarray, q: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        return self._derivative(x, q)[..., None, None]
+
+    def jacobian_inverse(self, x: np.ndarray, q: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        return 1.0 / self._derivative(x, q)[..., None, None]
+
+
+class SE3Atlas(Atlas):
+    """The atlas of SE(3), eqs. (72)-(74): ``beta_q = [beta_q^SO3(Re); pe]`` on 4x4 matrices ``[[Re, pe], [0, 1]]``.
+
+    The translation part is common to every chart, so ``A_q = blockdiag(A_q^SO3, Re)`` (``pe_dot = Re ve``,
+    eq. 70) and the jump logic is the SO(3) logic. ``rotation_atlas`` is a ``CayleyAtlas`` or a ``LogAtlas``.
+    """
+
+    dim = 6
+
+    def __init__(self, rotation_atlas: Atlas) -> None:
+        self.rotation_atlas = rotation_atlas
+        self.n_charts = rotation_atlas.n_charts
+        self.beta_identity = np.hstack((rotation_atlas.beta_identity, np.zeros((self.n_charts, 3))))
+
+    def coordinates(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        beta_r, valid = self.rotation_atlas.coordinates(x[..., :3, :3])
+        pe = np.broadcast_to(x[..., None, :3, 3], beta_r.shape)
+        return np.concatenate((beta_r, pe), axis=-1), valid
+
+    def _blockdiag(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        out = np.zeros(a.shape[:-2] + (6, 6))
+        out[..., :3, :3] = a
+        out[..., 3:, 3:] = b
+        return out
+
+    def jacobian(self, x: np.ndarray, q: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        a = self.rotation_atlas.jacobian(x[..., :3, :3], q, beta[..., :3])
+        return self._blockdiag(a, x[..., :3, :3])
+
+    def jacobian_inverse(self, x: np.ndarray, q: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        a = self.rotation_atlas.jacobian_inverse(x[..., :3, :3], q, beta[..., :3])
+        return self._blockdiag(a, np.swapaxes(x[..., :3, :3], -1, -2))
+
+
+ATLASES = {"cayley": CayleyAtlas, "log": LogAtlas}
+
+
+def so3_atlas(name: str) -> Atlas:
+    """The SO(3) atlas called ``name`` ("cayley" or "log")."""
+    try:
+        return ATLASES[name]()
+    except KeyError:
+        raise ValueError(f"unknown SO(3) atlas {name!r}: expected one of {sorted(ATLASES)}") from None

@@ -1,0 +1,77 @@
+"""Kinematics of the 3-axis gimbal: R(lambda) of eq. (41) and the motor-rate map that replaces eq. (42).
+
+Convention: ``lambda = [theta, phi, psi]`` (pitch, roll, yaw), ``R = R(e3, psi) R(e1, phi) R(e2, theta)``
+(eq. 41), body rates ``R_dot = R S(w_b)``.
+
+The printed eq. (42) is wrong (erratum E1 of the notes). Differentiating (41) gives
+``w_b = B(lambda) lambda_dot`` with ``B = [e2 | Ry(th)^T e1 | Ry(th)^T Rx(ph)^T e3]`` and ``det B = -cos(phi)``,
+whose inverse ``T(lambda) = B^-1`` is::
+
+    theta_dot = ( s_th tan_ph) w1 + w2 - (c_th tan_ph) w3
+    phi_dot   =   c_th w1 + s_th w3
+    psi_dot   = (-s_th w1 + c_th w3) / c_ph
+
+Near gimbal lock (cos phi -> 0) T is unbounded. ``motor_rates`` therefore evaluates T with ``|cos phi|`` floored
+at ``min_cos`` (sign kept): the map is exact wherever ``|cos phi| >= min_cos`` and its gain is bounded by about
+``2 / min_cos`` elsewhere, so commands stay finite at and through the singularity. ``near_gimbal_lock`` tells
+the caller (the daemon reports it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+DEFAULT_MIN_COS = 0.05  # |cos phi| floor: |phi| <= 87.1 deg is exact
+
+
+def rotation_from_angles(lam: np.ndarray) -> np.ndarray:
+    """R(lambda) of eq. (41), ``lam = [theta, phi, psi]`` with shape (..., 3)."""
+    lam = np.asarray(lam, dtype=float)
+    ct, st = np.cos(lam[..., 0]), np.sin(lam[..., 0])
+    cp, sp = np.cos(lam[..., 1]), np.sin(lam[..., 1])
+    cy, sy = np.cos(lam[..., 2]), np.sin(lam[..., 2])
+    return np.stack(
+        (
+            np.stack((cy * ct - sy * sp * st, -sy * cp, cy * st + sy * sp * ct), -1),
+            np.stack((sy * ct + cy * sp * st, cy * cp, sy * st - cy * sp * ct), -1),
+            np.stack((-cp * st, sp, cp * ct), -1),
+        ),
+        -2,
+    )
+
+
+def angles_from_rotation(R: np.ndarray) -> np.ndarray:
+    """Inverse of eq. (41) on the branch |phi| <= pi/2: ``phi = asin(R32)``, ``theta = atan2(-R31, R33)``,
+    ``psi = atan2(-R12, R22)``. Returns (..., 3) = [theta, phi, psi]."""
+    R = np.asarray(R, dtype=float)
+    phi = np.arcsin(np.clip(R[..., 2, 1], -1.0, 1.0))
+    theta = np.arctan2(-R[..., 2, 0], R[..., 2, 2])
+    psi = np.arctan2(-R[..., 0, 1], R[..., 1, 1])
+    return np.stack((theta, phi, psi), -1)
+
+
+def body_rates(lam: np.ndarray, lam_dot: np.ndarray) -> np.ndarray:
+    """``w_b = B(lambda) lambda_dot``, the body rate produced by motor rates ``lam_dot``."""
+    lam = np.asarray(lam, dtype=float)
+    lam_dot = np.asarray(lam_dot, dtype=float)
+    ct, st = np.cos(lam[..., 0]), np.sin(lam[..., 0])
+    cp, sp = np.cos(lam[..., 1]), np.sin(lam[..., 1])
+    td, pd, yd = lam_dot[..., 0], lam_dot[..., 1], lam_dot[..., 2]
+    return np.stack((ct * pd - st * cp * yd, td + sp * yd, st * pd + ct * cp * yd), -1)
+
+
+def near_gimbal_lock(lam: np.ndarray, min_cos: float = DEFAULT_MIN_COS) -> np.ndarray:
+    """True where ``|cos phi| < min_cos``, i.e. where ``motor_rates`` is regularised."""
+    return np.abs(np.cos(np.asarray(lam, dtype=float)[..., 1])) < min_cos
+
+
+def motor_rates(lam: np.ndarray, w_b: np.ndarray, min_cos: float = DEFAULT_MIN_COS) -> np.ndarray:
+    """``lambda_dot = T(lambda) w_b`` (corrected eq. 42), with ``|cos phi|`` floored at ``min_cos``."""
+    lam = np.asarray(lam, dtype=float)
+    w_b = np.asarray(w_b, dtype=float)
+    ct, st = np.cos(lam[..., 0]), np.sin(lam[..., 0])
+    cp, sp = np.cos(lam[..., 1]), np.sin(lam[..., 1])
+    cp = np.where(cp < 0.0, np.minimum(cp, -min_cos), np.maximum(cp, min_cos))
+    tp = sp / cp
+    w1, w2, w3 = w_b[..., 0], w_b[..., 1], w_b[..., 2]
+    return np.stack((st * tp * w1 + w2 - ct * tp * w3, ct * w1 + st * w3, (-st * w1 + ct * w3) / cp), -1)

@@ -1,0 +1,176 @@
+"""The rotation group SO(3): hat/vee, exponential and logarithm, unit quaternions, Pi of eq. (33).
+
+Conventions (paper section 5, notes section 0):
+- ``hat(v) w = v x w`` is S(v) of eq. (29); ``vee`` reads the skew part, ``vee(M) = [M32, M13, M21]`` of
+  ``(M - M^T) / 2``.
+- ``rotation(n, a) = expm(a S(n))`` is a right-handed rotation by angle ``a`` about the unit axis ``n``.
+- Rates are body rates: ``R_dot = R S(w)``.
+- Unit quaternions ``p = (p0, px, py, pz)`` are Hamilton quaternions with ``rotation(n, a) <-> (cos a/2,
+  sin(a/2) n)`` and ``quat(A B) = quat(A) * quat(B)``.
+
+Every function accepts leading batch dimensions: vectors are ``(..., 3)``, matrices ``(..., 3, 3)``,
+quaternions ``(..., 4)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+IDENTITY = np.eye(3)
+_SMALL = 1e-6  # below this angle the series forms are used (their truncation error is below 1e-24)
+
+
+def hat(v: np.ndarray) -> np.ndarray:
+    """S(v) of eq. (29): the skew matrix with ``hat(v) @ w == cross(v, w)``."""
+    v = np.asarray(v, dtype=float)
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1] = -v[..., 2]
+    out[..., 0, 2] = v[..., 1]
+    out[..., 1, 0] = v[..., 2]
+    out[..., 1, 2] = -v[..., 0]
+    out[..., 2, 0] = -v[..., 1]
+    out[..., 2, 1] = v[..., 0]
+    return out
+
+
+def vee(M: np.ndarray) -> np.ndarray:
+    """S^-1: the vector of the skew part of M, ``[M32 - M23, M13 - M31, M21 - M12] / 2``."""
+    M = np.asarray(M, dtype=float)
+    return 0.5 * np.stack(
+        (M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]), axis=-1
+    )
+
+
+def exp(w: np.ndarray) -> np.ndarray:
+    """``expm(S(w))`` by Rodrigues' formula (series below 1e-6 rad)."""
+    w = np.asarray(w, dtype=float)
+    th2 = np.einsum("...i,...i->...", w, w)
+    th = np.sqrt(th2)
+    small = th < _SMALL
+    safe = np.where(small, 1.0, th)
+    a = np.where(small, 1.0 - th2 / 6.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
+    K = hat(w)
+    return IDENTITY + a[..., None, None] * K + b[..., None, None] * (K @ K)
+
+
+def quat_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion of R by Shepperd's method (exact at angle pi, where the trace forms fail).
+
+    The sign is chosen so that the largest of ``|p0|, |px|, |py|, |pz|`` is positive.
+    """
+    R = np.asarray(R, dtype=float)
+    t = np.stack(
+        (
+            1.0 + R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2],
+            1.0 + R[..., 0, 0] - R[..., 1, 1] - R[..., 2, 2],
+            1.0 - R[..., 0, 0] + R[..., 1, 1] - R[..., 2, 2],
+            1.0 - R[..., 0, 0] - R[..., 1, 1] + R[..., 2, 2],
+        ),
+        axis=-1,
+    )  # t_k = 4 p_k^2
+    k = np.argmax(t, axis=-1)
+    s01 = R[..., 1, 0] + R[..., 0, 1]
+    s02 = R[..., 0, 2] + R[..., 2, 0]
+    s12 = R[..., 2, 1] + R[..., 1, 2]
+    d0 = R[..., 2, 1] - R[..., 1, 2]
+    d1 = R[..., 0, 2] - R[..., 2, 0]
+    d2 = R[..., 1, 0] - R[..., 0, 1]
+    # Row k holds 4 p_k p; divide by 4 p_k = 2 sqrt(t_k).
+    cand = np.stack(
+        (
+            np.stack((t[..., 0], d0, d1, d2), axis=-1),
+            np.stack((d0, t[..., 1], s01, s02), axis=-1),
+            np.stack((d1, s01, t[..., 2], s12), axis=-1),
+            np.stack((d2, s02, s12, t[..., 3]), axis=-1),
+        ),
+        axis=-2,
+    )
+    row = np.take_along_axis(cand, k[..., None, None], axis=-2)[..., 0, :]
+    tk = np.take_along_axis(t, k[..., None], axis=-1)
+    return row / (2.0 * np.sqrt(tk))
+
+
+def matrix_from_quat(p: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a quaternion (normalised first)."""
+    p = np.asarray(p, dtype=float)
+    p = p / np.linalg.norm(p, axis=-1, keepdims=True)
+    w, x, y, z = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    return np.stack(
+        (
+            np.stack((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)), axis=-1),
+            np.stack((2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)), axis=-1),
+            np.stack((2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)), axis=-1),
+        ),
+        axis=-2,
+    )
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a * b``."""
+    a0, av = a[..., :1], a[..., 1:]
+    b0, bv = b[..., :1], b[..., 1:]
+    return np.concatenate((a0 * b0 - np.sum(av * bv, -1, keepdims=True), a0 * bv + b0 * av + np.cross(av, bv)), -1)
+
+
+def log_from_quat(p: np.ndarray) -> np.ndarray:
+    """``vee(logm(R))`` from the quaternion of R, ``v = 2 atan2(|pv|, |p0|) sign(p0) pv / |pv|``.
+
+    Returns the rotation vector of angle in [0, pi]; at angle exactly pi (p0 = 0) the axis sign follows pv.
+    Accurate to machine precision near pi, unlike acos-based forms (notes section 4).
+    """
+    p0 = p[..., 0]
+    pv = p[..., 1:]
+    n = np.linalg.norm(pv, axis=-1)
+    sgn = np.where(p0 < 0.0, -1.0, 1.0)
+    a = np.abs(p0)
+    small = n < _SMALL * np.maximum(a, 1e-300)
+    factor = np.where(small, 2.0 / np.where(a > 0, a, 1.0), 2.0 * np.arctan2(n, a) / np.where(small, 1.0, n))
+    return (sgn * factor)[..., None] * pv
+
+
+def log(R: np.ndarray) -> np.ndarray:
+    """``vee(logm(R))``, the rotation vector of R with angle in [0, pi] (via Shepperd's quaternion)."""
+    return log_from_quat(quat_from_matrix(R))
+
+
+def rotation(axis: np.ndarray, angle: np.ndarray | float) -> np.ndarray:
+    """R(n, a) = expm(a S(n)) for a unit axis n (normalised here)."""
+    axis = np.asarray(axis, dtype=float)
+    axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
+    return exp(axis * np.asarray(angle, dtype=float)[..., None])
+
+
+def angle(R: np.ndarray) -> np.ndarray:
+    """Rotation angle of R in [0, pi], via the quaternion (accurate near 0 and near pi)."""
+    p = quat_from_matrix(R)
+    return 2.0 * np.arctan2(np.linalg.norm(p[..., 1:], axis=-1), np.abs(p[..., 0]))
+
+
+def random_uniform(rng: np.random.Generator, size: int | tuple[int, ...]) -> np.ndarray:
+    """Haar-uniform random rotations (normalised Gaussian quaternions)."""
+    shape = (size,) if isinstance(size, int) else tuple(size)
+    return matrix_from_quat(rng.standard_normal(shape + (4,)))
+
+
+def half_turn(axis: np.ndarray) -> np.ndarray:
+    """The rotation of angle exactly pi about ``axis``: ``2 n n^T - I`` (exact, no trigonometry)."""
+    n = np.asarray(axis, dtype=float)
+    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    return 2.0 * n[..., :, None] * n[..., None, :] - IDENTITY
+
+
+def tangent_map(R: np.ndarray) -> np.ndarray:
+    """Pi(x) of eq. (33): the 9x3 matrix with ``vec(R S(w)) = Pi(x) w``, ``x = vec(R)`` (column stacking).
+
+    ``Pi = -[R S(e1); R S(e2); R S(e3)]``; block i is column i of R S(w), which is ``-R S(e_i) w``.
+    """
+    R = np.asarray(R, dtype=float)
+    blocks = [-(R @ hat(np.eye(3)[i])) for i in range(3)]
+    return np.concatenate(blocks, axis=-2)
+
+
+def vec(M: np.ndarray) -> np.ndarray:
+    """Stack the columns of ``M`` (``(..., m, n) -> (..., m n)``), as in the paper's notation."""
+    M = np.asarray(M)
+    return np.swapaxes(M, -1, -2).reshape(M.shape[:-2] + (M.shape[-1] * M.shape[-2],))

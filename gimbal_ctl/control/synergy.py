@@ -1,0 +1,51 @@
+"""Potentials and the hysteretic jump rule of synergistic hybrid feedback (paper sections 3-4).
+
+- ``V_q = |beta_q(x) - beta_q(e)|^2 / 2`` (eqs. 22, 34, 71), and ``W1(q, x) = V_q(x)`` on U_q, ``+inf``
+  outside (eqs. 9, 23).
+- ``W2(q, x, xi) = kx W1(q, x) + |xi|^2 / 2`` (eq. 15). The ``|xi|^2/2`` term is common to every chart, so
+  ``mu2 = kx mu1`` (eq. 18): for Problem 2 the same delta acts on kx-scaled V.
+- ``mu1(q, x) = W1(q, x) - min_p W1(p, x)`` (eq. 11). Flow set ``mu <= delta``, jump set ``mu >= delta``
+  (eqs. 10, 17); an infinite W_q (x outside U_q) always lies in the jump set.
+- Jump map ``g(x) = argmin_q W(q, x)`` (eqs. 10, 16); ties go to the lowest chart index (deterministic).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def potentials(beta: np.ndarray, in_domain: np.ndarray, beta_identity: np.ndarray) -> np.ndarray:
+    """``W1(q, x)`` for every chart, shape (..., Q): V_q of eq. (22) on U_q, ``+inf`` outside (eq. 9)."""
+    d = beta - beta_identity
+    with np.errstate(invalid="ignore", over="ignore"):
+        v = 0.5 * np.einsum("...qi,...qi->...q", d, d)
+    return np.where(in_domain & np.isfinite(v), v, np.inf)
+
+
+def current(values: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """The entry of chart q of a per-chart array (..., Q, ...) -> (..., ...)."""
+    q = np.asarray(q)
+    idx = q.reshape(q.shape + (1,) * (values.ndim - q.ndim))
+    return np.take_along_axis(values, idx, axis=q.ndim).squeeze(q.ndim)
+
+
+def hysteresis_gap(W: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """``mu(q, x) = W(q, x) - min_p W(p, x)`` (eqs. 11, 18); ``+inf`` when x is outside U_q."""
+    with np.errstate(invalid="ignore"):
+        return current(W, q) - W.min(axis=-1)
+
+
+def in_jump_set(W: np.ndarray, q: np.ndarray, delta: float) -> np.ndarray:
+    """``(q, x) in D``: ``mu >= delta`` (eqs. 10, 17)."""
+    return hysteresis_gap(W, q) >= delta
+
+
+def best_chart(W: np.ndarray) -> np.ndarray:
+    """The jump map ``g(x) = argmin_q W(q, x)`` (eqs. 10, 16), lowest index on ties."""
+    return np.argmin(W, axis=-1)
+
+
+def jump(W: np.ndarray, q: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
+    """Apply the jump rule: ``(q+, jumped)`` where ``q+ = g(x)`` on the jump set and ``q`` elsewhere."""
+    jumped = in_jump_set(W, q, delta)
+    return np.where(jumped, best_chart(W), q), jumped

@@ -1,0 +1,56 @@
+"""Attitude tracking on SO(3) (paper section 5): the error Re = Rd^T R and its dynamics (32).
+
+``Re_dot = Re S(w_e)`` with ``w_e = w_b - Re^T w_d`` (eq. 32, verified), so the body rate that realises the
+controller's ``w_e`` is ``w_b = w_e + Re^T w_d``. ``Rd_dot = Rd S(w_d)`` (eq. 30): ``w_d`` is a body rate of Rd.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import so3
+from .controller import HybridController
+
+
+def tracking_error(R: np.ndarray, Rd: np.ndarray) -> np.ndarray:
+    """``Re = Rd^T R``."""
+    return np.swapaxes(Rd, -1, -2) @ R
+
+
+def body_rate(w_e: np.ndarray, Re: np.ndarray, w_d: np.ndarray) -> np.ndarray:
+    """``w_b = w_e + Re^T w_d`` (eq. 32 solved for w_b)."""
+    return w_e + np.einsum("...ji,...j->...i", Re, w_d)
+
+
+@dataclass
+class AttitudeTracker:
+    """Stateful wrapper for a rate-commanded plant (the gimbal): holds the chart q and counts jumps.
+
+    ``update(R, Rd, w_d)`` returns the body rate ``w_b`` that tracks ``(Rd(t), w_d(t))``; pass ``w_d = 0`` for a
+    setpoint. Only the first-order laws apply: the gimbal takes rates, not accelerations.
+    """
+
+    controller: HybridController
+    q: int | None = None
+    jumps: int = 0
+    last_error_angle: float = field(default=float("nan"))
+    last_potential: float = field(default=float("nan"))
+
+    def __post_init__(self) -> None:
+        if self.controller.needs_velocity:
+            raise ValueError("the second-order law needs an acceleration input; a rate-commanded gimbal "
+                             "takes the gradient or the saturated law")
+
+    def update(self, R: np.ndarray, Rd: np.ndarray, w_d: np.ndarray | None = None) -> np.ndarray:
+        """One control step: error, jump rule, law, feed-forward. Returns w_b (3,)."""
+        Re = tracking_error(R, Rd)
+        if self.q is None:
+            self.q = int(self.controller.initial_chart(Re))
+        step = self.controller.step(Re, self.q)
+        self.jumps += int(step.jumped)
+        self.q = int(step.q)
+        self.last_potential = float(step.potential)
+        self.last_error_angle = float(so3.angle(Re))
+        return step.u if w_d is None else body_rate(step.u, Re, np.asarray(w_d, dtype=float))
