@@ -66,21 +66,24 @@ class HybridController:
         W = synergy.potentials(beta, valid, self.atlas.beta_identity)
         return (self.kx * W if self.needs_velocity else W), beta
 
+    def feedback(self, x: np.ndarray, q: np.ndarray, beta: np.ndarray, xi: np.ndarray | None = None) -> np.ndarray:
+        """The law's input in chart q, given ``beta`` of every chart at x (from ``potentials``)."""
+        b = synergy.current(beta, q)
+        err = b - self.atlas.beta_identity[q]
+        if self.law == "saturated":
+            return laws.saturated_law(self.atlas.jacobian_inverse(x, q, b), err, self.kx, self.saturation)
+        if self.law == "gradient":
+            return laws.gradient_law(self.atlas.jacobian(x, q, b), err, self.kx)
+        if xi is None:
+            raise ValueError("the second-order law needs the velocity xi")
+        return laws.second_order_law(self.atlas.jacobian(x, q, b), err, xi, self.kx, self.kxi)
+
     def step(self, x: np.ndarray, q: np.ndarray, xi: np.ndarray | None = None) -> Step:
         """Apply the jump rule at (q, x), then return the input of the chosen law."""
         W, beta = self.potentials(x)
         q = np.broadcast_to(np.asarray(q, dtype=np.intp), W.shape[:-1])
         q_new, jumped = synergy.jump(W, q, self.delta)
-        b = synergy.current(beta, q_new)
-        err = b - self.atlas.beta_identity[q_new]
-        if self.law == "saturated":
-            u = laws.saturated_law(self.atlas.jacobian_inverse(x, q_new, b), err, self.kx, self.saturation)
-        elif self.law == "gradient":
-            u = laws.gradient_law(self.atlas.jacobian(x, q_new, b), err, self.kx)
-        else:
-            if xi is None:
-                raise ValueError("the second-order law needs the velocity xi")
-            u = laws.second_order_law(self.atlas.jacobian(x, q_new, b), err, xi, self.kx, self.kxi)
+        u = self.feedback(x, q_new, beta, xi)
         V = synergy.current(W, q_new) / (self.kx if self.needs_velocity else 1.0)
         return Step(q_new, u, jumped, V)
 
