@@ -32,13 +32,14 @@ def _left_multiplication(a: np.ndarray) -> np.ndarray:
 # quat(R_q) for R_0 = I and R_q = R(e_q, +pi/2), q = 1, 2, 3 (eqs. 35, 38), as left-multiplication matrices:
 # quat(M_q) = quat(R_q) * quat(Re).
 _CHART_QUATS = np.array([[1.0, 0, 0, 0]] + [[_HALF_SQRT2, *(_HALF_SQRT2 * np.eye(3)[i])] for i in range(3)])
-_CHART_LEFT = np.stack([_left_multiplication(p) for p in _CHART_QUATS])  # (4, 4, 4)
+# (4, 16): p @ _CHART_RIGHT reshaped to (4, 4) gives row q = quat(R_q) * p.
+_CHART_RIGHT = np.concatenate([_left_multiplication(p).T for p in _CHART_QUATS], axis=1)
 
 
 def chart_quaternions(R: np.ndarray) -> np.ndarray:
     """Quaternions of ``M_q = R_q R`` for the four SO(3) charts, shape (..., 4, 4) = (..., chart, quaternion)."""
     p = so3.quat_from_matrix(R)
-    return np.einsum("qij,...j->...qi", _CHART_LEFT, p)
+    return (p @ _CHART_RIGHT).reshape(p.shape[:-1] + (4, 4))
 
 
 class Atlas(ABC):

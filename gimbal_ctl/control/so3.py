@@ -54,41 +54,41 @@ def exp(w: np.ndarray) -> np.ndarray:
     return IDENTITY + a[..., None, None] * K + b[..., None, None] * (K @ K)
 
 
+def _shepperd_basis() -> tuple[np.ndarray, np.ndarray]:
+    """K = 4 p p^T is affine in R: ``vec16(K) = K0 + vec9(R) @ C`` (rows of R flattened, row-major)."""
+    C = np.zeros((3, 3, 4, 4))
+    K0 = np.ones((4, 4)) * 0.0
+    K0[np.diag_indices(4)] = 1.0
+    signs = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=float)
+    for k in range(4):
+        for i in range(3):
+            C[i, i, k, k] = signs[k, i]
+    for a, (i, j) in zip((1, 2, 3), ((2, 1), (0, 2), (1, 0))):  # 4 p0 p_a = R_ij - R_ji
+        for m, n, sgn in ((0, a, 1.0), (a, 0, 1.0)):
+            C[i, j, m, n] += sgn
+            C[j, i, m, n] -= sgn
+    for a, b in ((1, 2), (1, 3), (2, 3)):  # 4 p_a p_b = R_(a-1)(b-1) + R_(b-1)(a-1)
+        for m, n in ((a, b), (b, a)):
+            C[a - 1, b - 1, m, n] += 1.0
+            C[b - 1, a - 1, m, n] += 1.0
+    return K0.reshape(16), C.reshape(9, 16)
+
+
+_K0, _KC = _shepperd_basis()
+
+
 def quat_from_matrix(R: np.ndarray) -> np.ndarray:
     """Unit quaternion of R by Shepperd's method (exact at angle pi, where the trace forms fail).
 
-    The sign is chosen so that the largest of ``|p0|, |px|, |py|, |pz|`` is positive.
+    ``K = 4 p p^T`` is affine in R; its largest diagonal entry ``4 p_k^2`` picks the row ``4 p_k p`` that is
+    divided by ``4 p_k``. The sign is such that the largest of ``|p0|, |px|, |py|, |pz|`` is positive.
     """
     R = np.asarray(R, dtype=float)
-    t = np.stack(
-        (
-            1.0 + R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2],
-            1.0 + R[..., 0, 0] - R[..., 1, 1] - R[..., 2, 2],
-            1.0 - R[..., 0, 0] + R[..., 1, 1] - R[..., 2, 2],
-            1.0 - R[..., 0, 0] - R[..., 1, 1] + R[..., 2, 2],
-        ),
-        axis=-1,
-    )  # t_k = 4 p_k^2
-    k = np.argmax(t, axis=-1)
-    s01 = R[..., 1, 0] + R[..., 0, 1]
-    s02 = R[..., 0, 2] + R[..., 2, 0]
-    s12 = R[..., 2, 1] + R[..., 1, 2]
-    d0 = R[..., 2, 1] - R[..., 1, 2]
-    d1 = R[..., 0, 2] - R[..., 2, 0]
-    d2 = R[..., 1, 0] - R[..., 0, 1]
-    # Row k holds 4 p_k p; divide by 4 p_k = 2 sqrt(t_k).
-    cand = np.stack(
-        (
-            np.stack((t[..., 0], d0, d1, d2), axis=-1),
-            np.stack((d0, t[..., 1], s01, s02), axis=-1),
-            np.stack((d1, s01, t[..., 2], s12), axis=-1),
-            np.stack((d2, s02, s12, t[..., 3]), axis=-1),
-        ),
-        axis=-2,
-    )
-    row = np.take_along_axis(cand, k[..., None, None], axis=-2)[..., 0, :]
-    tk = np.take_along_axis(t, k[..., None], axis=-1)
-    return row / (2.0 * np.sqrt(tk))
+    K = (R.reshape(R.shape[:-2] + (9,)) @ _KC + _K0).reshape(R.shape[:-2] + (4, 4))
+    diag = np.diagonal(K, axis1=-2, axis2=-1)
+    k = np.argmax(diag, axis=-1)[..., None]
+    row = np.take_along_axis(K, k[..., None], axis=-2)[..., 0, :]
+    return row / (2.0 * np.sqrt(np.take_along_axis(diag, k, axis=-1)))
 
 
 def matrix_from_quat(p: np.ndarray) -> np.ndarray:

@@ -35,13 +35,18 @@ class AttitudeTracker:
     controller: HybridController
     q: int | None = None
     jumps: int = 0
-    last_error_angle: float = field(default=float("nan"))
-    last_potential: float = field(default=float("nan"))
+    last_potential: float = float("nan")
+    last_error: np.ndarray = field(default_factory=lambda: np.full((3, 3), np.nan))
 
     def __post_init__(self) -> None:
         if self.controller.needs_velocity:
             raise ValueError("the second-order law needs an acceleration input; a rate-commanded gimbal "
                              "takes the gradient or the saturated law")
+
+    @property
+    def error_angle(self) -> float:
+        """Angle of the last tracking error Re in radians (computed on demand, off the control path)."""
+        return float(so3.angle(self.last_error))
 
     def update(self, R: np.ndarray, Rd: np.ndarray, w_d: np.ndarray | None = None) -> np.ndarray:
         """One control step: error, jump rule, law, feed-forward. Returns w_b (3,)."""
@@ -52,5 +57,5 @@ class AttitudeTracker:
         self.jumps += int(step.jumped)
         self.q = int(step.q)
         self.last_potential = float(step.potential)
-        self.last_error_angle = float(so3.angle(Re))
+        self.last_error = Re
         return step.u if w_d is None else body_rate(step.u, Re, np.asarray(w_d, dtype=float))

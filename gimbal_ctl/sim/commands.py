@@ -1,0 +1,145 @@
+"""The ``simulate`` and ``montecarlo`` commands of ``gimbal-ctl``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gimbal_ctl.control import so2, so3
+from gimbal_ctl.control.controller import LAWS
+from gimbal_ctl.control.gimbal import rotation_from_angles
+
+from .hybrid import SolverConfig
+from .montecarlo import KinematicTask, format_table, run_montecarlo, statistics
+from .plots import plot_histograms, plot_trace
+from .run import simulate_batch, summary
+from .scenarios import initial_attitudes, make_controller
+
+GAIN_OPTIONS = ("kx", "kxi", "delta", "bound")
+
+
+def _add_common(p: argparse.ArgumentParser, duration: float) -> None:
+    p.add_argument("--law", choices=LAWS, default="saturated", help="feedback law (default: saturated)")
+    p.add_argument("--atlas", choices=("cayley", "log"), default="cayley", help="SO(3) atlas (default: cayley)")
+    p.add_argument("--kx", type=float, help="position gain kx (default: recommended for law and atlas)")
+    p.add_argument("--kxi", type=float, help="velocity gain k_xi of the second-order law (default 1)")
+    p.add_argument("--delta", type=float, help="hysteresis delta (default 1 on SO(3), 0.01 on SO(2))")
+    p.add_argument("--bound", type=float, help="saturation bound b of the saturated law (default 1)")
+    p.add_argument("--dt", type=float, default=1e-3, help="step size in s (default 0.001)")
+    p.add_argument("--duration", type=float, default=duration, help=f"simulated time in s (default {duration:g})")
+    p.add_argument("--json", type=Path, metavar="OUT.json", help="write the result as JSON")
+    p.add_argument("--plot", type=Path, metavar="OUT.png", help="write a figure")
+
+
+def _gains(args: argparse.Namespace) -> dict[str, float]:
+    return {k: getattr(args, k) for k in GAIN_OPTIONS if getattr(args, k) is not None}
+
+
+def _so3_initial(args: argparse.Namespace) -> np.ndarray:
+    if args.euler is not None:
+        return rotation_from_angles(np.radians(args.euler))
+    axis = np.asarray(args.axis, dtype=float)
+    if not np.linalg.norm(axis) > 0:
+        raise SystemExit("error: --axis must be a non-zero vector X Y Z")
+    angle = 180.0 if args.angle is None else args.angle
+    if angle == 180.0:
+        return so3.half_turn(axis)  # exact: no rounding off the angle-pi set
+    return so3.rotation(axis, np.radians(angle))
+
+
+def _write_outputs(args: argparse.Namespace, arrays: dict[str, Any], result: dict[str, Any], title: str,
+                   plot: Callable[[Path], None]) -> None:
+    if args.json:
+        payload = {key: np.asarray(value).tolist() for key, value in arrays.items()}
+        payload["summary"] = result
+        args.json.write_text(json.dumps(payload))
+        print(f"wrote {args.json}")
+    if args.plot:
+        plot(args.plot)
+        print(f"wrote {args.plot}")
+
+
+def format_summary(result: dict[str, Any], title: str) -> str:
+    """The printed summary of one run."""
+    rows = [title] + [f"  {k:<18} {v:.6g}" if isinstance(v, float) else f"  {k:<18} {v}" for k, v in result.items()]
+    return "\n".join(rows)
+
+
+def simulate_kinematic(args: argparse.Namespace) -> int:
+    """``simulate so3|so2``: one run from the given initial attitude, q(0) = 0."""
+    group = args.target
+    controller = make_controller(group, args.law, args.atlas, **_gains(args))
+    x0 = _so3_initial(args) if group == "so3" else so2.rotation(np.radians(180.0 if args.angle is None else args.angle))
+    config = SolverConfig(dt=args.dt, duration=args.duration)
+    res, _, rec = simulate_batch(controller, group, x0[None], config, trace=True)
+    trace = {k: v[:, 0] if v.ndim > 1 else v for k, v in rec.arrays().items()}
+    result = summary(res) | {"group": group, "law": args.law, "atlas": args.atlas if group != "so2" else "atan2",
+                             "kx": controller.kx, "delta": controller.delta, "dt": args.dt,
+                             "duration": args.duration}
+    title = f"simulate {group}: {args.law} law, {result['atlas']} atlas"
+    print(format_summary(result, title))
+    arrays = {k: trace[k] for k in ("t", "j", "q", "error_deg", "input_norm")}
+    _write_outputs(args, arrays, result, title, lambda p: plot_trace(trace, p, title))
+    return 0
+
+
+#: simulate targets: name -> run(args) (options are shared; each target reads those that apply to it)
+TARGETS: dict[str, Callable[[argparse.Namespace], int]] = {"so3": simulate_kinematic, "so2": simulate_kinematic}
+
+
+def montecarlo_so3(args: argparse.Namespace) -> int:
+    """``montecarlo so3``: uniform attitudes plus the hard set (angle exactly pi)."""
+    if args.samples < 13:
+        raise SystemExit("error: --samples must be at least 13 (the hard set has 13 special axes)")
+    x0 = initial_attitudes(args.samples, np.random.default_rng(args.seed), args.pi_fraction)
+    task = KinematicTask("so3", args.law, args.atlas, _gains(args), SolverConfig(dt=args.dt, duration=args.duration),
+                         xi0_std=args.xi0_std)
+    if args.workers > 1:
+        with ProcessPoolExecutor(args.workers) as pool:
+            result = run_montecarlo(task, x0, pool, chunk_size=args.chunk, seed=args.seed)
+    else:
+        result = run_montecarlo(task, x0, None, chunk_size=args.chunk, seed=args.seed)
+    stats = statistics(result)
+    title = f"montecarlo so3: {args.law} law, {args.atlas} atlas, {args.samples} samples, {args.duration:g} s"
+    print(format_table(stats, title))
+    arrays = {"final_error_deg": result.final_error_deg, "t_5deg": result.t_5deg, "t_0.1deg": result.t_01deg,
+              "jumps": result.jumps, "peak_input": result.peak_input}
+    _write_outputs(args, {k: np.where(np.isfinite(v), v, -1) for k, v in arrays.items()}, stats, title,
+                   lambda p: plot_histograms(result, p, title))
+    return 0 if stats["fraction_converged"] == 1.0 else 1
+
+
+MONTECARLO: dict[str, Callable[[argparse.Namespace], int]] = {"so3": montecarlo_so3}
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    """Register ``simulate`` and ``montecarlo``."""
+    p = sub.add_parser("simulate", help="simulate one closed-loop run and print its summary")
+    p.add_argument("target", choices=sorted(TARGETS), help="system to simulate")
+    init = p.add_mutually_exclusive_group()
+    init.add_argument("--euler", type=float, nargs=3, metavar=("P", "R", "Y"),
+                      help="initial attitude R(lambda) of eq. (41), pitch roll yaw in degrees (so3)")
+    init.add_argument("--angle", type=float, metavar="DEG",
+                      help="initial rotation angle in degrees (default 180; so3 with --axis, or so2)")
+    p.add_argument("--axis", type=float, nargs=3, metavar=("X", "Y", "Z"), default=(0.0, 0.0, 1.0),
+                   help="axis of the initial rotation (so3, default 0 0 1)")
+    _add_common(p, duration=10.0)
+    p.set_defaults(run=lambda a: TARGETS[a.target](a))
+
+    m = sub.add_parser("montecarlo", help="simulate many initial conditions and print a result table")
+    m.add_argument("target", choices=sorted(MONTECARLO), help="system to simulate")
+    m.add_argument("--samples", type=int, default=1000, help="number of initial conditions (default 1000)")
+    m.add_argument("--pi-fraction", type=float, default=0.2, help="share of the hard set (angle pi), default 0.2")
+    m.add_argument("--workers", type=int, default=1, help="processes (default 1: in this process)")
+    m.add_argument("--chunk", type=int, default=1250, help="trajectories per task (default 1250)")
+    m.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    m.add_argument("--xi0-std", type=float, default=0.0, help="std of random xi(0) for the second-order law")
+    _add_common(m, duration=10.0)
+    m.set_defaults(run=lambda a: MONTECARLO[a.target](a))
+

@@ -1,0 +1,110 @@
+"""Monte-Carlo runs over any ``concurrent.futures.Executor``.
+
+The initial conditions are split into chunks; each chunk is one batched simulation run by a picklable task
+``task(chunk, seed) -> BatchResult`` (seed = base seed + chunk index, so results do not depend on the
+executor or on the order of completion). ``executor=None`` runs the chunks in this process. Any executor
+works: ``ProcessPoolExecutor``, ``ThreadPoolExecutor``, or a Dask cluster's ``Client.get_executor()``::
+
+    from dask.distributed import Client, LocalCluster
+    from gimbal_ctl.sim.montecarlo import KinematicTask, run_montecarlo
+    from gimbal_ctl.sim.scenarios import initial_attitudes
+    import numpy as np
+
+    with LocalCluster(n_workers=2) as cluster, Client(cluster) as client:
+        x0 = initial_attitudes(2000, np.random.default_rng(1))
+        result = run_montecarlo(KinematicTask("so3", "saturated", "cayley"), x0, client.get_executor())
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from concurrent.futures import Executor, as_completed
+from dataclasses import dataclass, field
+
+import numpy as np
+from tqdm import tqdm
+
+from .hybrid import SolverConfig
+from .run import BatchResult, simulate_batch
+from .scenarios import make_controller
+
+Task = Callable[[np.ndarray, int], BatchResult]
+
+
+@dataclass(frozen=True)
+class KinematicTask:
+    """Simulate a chunk of initial states of the kinematic closed loop (Problems 1 and 2).
+
+    ``xi0_std > 0`` draws xi(0) ~ N(0, xi0_std^2 I) for the second-order law, from the chunk's seed.
+    """
+
+    group: str
+    law: str
+    atlas: str = "cayley"
+    gains: dict[str, float] = field(default_factory=dict)
+    config: SolverConfig = field(default_factory=SolverConfig)
+    xi0_std: float = 0.0
+
+    def __call__(self, x0: np.ndarray, seed: int) -> BatchResult:
+        controller = make_controller(self.group, self.law, self.atlas, **self.gains)
+        xi0 = None
+        if controller.needs_velocity and self.xi0_std > 0:
+            dim = controller.atlas.dim
+            xi0 = self.xi0_std * np.random.default_rng(seed).standard_normal(x0.shape[:-2] + (dim,))
+        return simulate_batch(controller, self.group, x0, self.config, xi0=xi0, seed=seed)[0]
+
+
+def run_montecarlo(task: Task, initial: np.ndarray, executor: Executor | None = None, chunk_size: int = 1250,
+                   seed: int = 0, progress: bool = True) -> BatchResult:
+    """Run ``task`` over ``initial`` (first axis = samples) in chunks; results in the order of ``initial``."""
+    n = len(initial)
+    if n == 0:
+        raise ValueError("no initial conditions given")
+    chunks = np.array_split(initial, max(1, math.ceil(n / chunk_size)))
+    bar = tqdm(total=n, unit="traj", disable=not progress, desc="monte carlo")
+    results: list[BatchResult | None] = [None] * len(chunks)
+    try:
+        if executor is None:
+            for i, chunk in enumerate(chunks):
+                results[i] = task(chunk, seed + i)
+                bar.update(len(chunk))
+        else:
+            futures = {executor.submit(task, chunk, seed + i): i for i, chunk in enumerate(chunks)}
+            for fut in as_completed(futures):
+                i = futures[fut]
+                results[i] = fut.result()
+                bar.update(len(chunks[i]))
+    finally:
+        bar.close()
+    return BatchResult.concatenate([r for r in results if r is not None])
+
+
+def statistics(result: BatchResult, converged_deg: float = 0.1) -> dict[str, float]:
+    """The result table: fraction converged (final error < converged_deg), worst final error, p50/p99 of the
+    settling times to 5 and 0.1 deg, max jumps, peak input."""
+    def pct(values: np.ndarray, p: float) -> float:
+        return float(np.percentile(values, p, method="higher"))  # no interpolation: inf stays inf
+
+    return {
+        "samples": len(result.jumps),
+        "fraction_converged": float(np.mean(result.final_error_deg < converged_deg)),
+        "worst_final_error_deg": float(np.max(result.final_error_deg)),
+        "t_5deg_p50_s": pct(result.t_5deg, 50),
+        "t_5deg_p99_s": pct(result.t_5deg, 99),
+        "t_0.1deg_p50_s": pct(result.t_01deg, 50),
+        "t_0.1deg_p99_s": pct(result.t_01deg, 99),
+        "max_jumps": int(np.max(result.jumps)),
+        "peak_input": float(np.max(result.peak_input)),
+        "terminated": int(np.sum(result.termination != "")),
+    }
+
+
+def format_table(stats: dict[str, float], title: str = "") -> str:
+    """A plain two-column table of ``statistics``."""
+    width = max(len(k) for k in stats)
+    lines = [title] if title else []
+    for key, value in stats.items():
+        text = f"{value:.4g}" if isinstance(value, float) else str(value)
+        lines.append(f"  {key:<{width}}  {text}")
+    return "\n".join(lines)
