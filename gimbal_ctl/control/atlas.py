@@ -228,6 +228,30 @@ class SE3Atlas(Atlas):
         return self._blockdiag(a, np.swapaxes(x[..., :3, :3], -1, -2))
 
 
+class ChartSubset(Atlas):
+    """Only some charts of an atlas: ``ChartSubset(CayleyAtlas(), (0,))`` is the single-chart (continuous)
+    controller, which cannot be globally asymptotically stable: chart 0 misses the angle-pi set."""
+
+    def __init__(self, atlas: Atlas, charts: tuple[int, ...]) -> None:
+        if not charts or any(not 0 <= c < atlas.n_charts for c in charts):
+            raise ValueError(f"charts must be a non-empty subset of 0..{atlas.n_charts - 1}, got {charts}")
+        self.atlas = atlas
+        self.charts = np.asarray(charts, dtype=np.intp)
+        self.n_charts = len(charts)
+        self.dim = atlas.dim
+        self.beta_identity = atlas.beta_identity[self.charts]
+
+    def coordinates(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        beta, valid = self.atlas.coordinates(x)
+        return beta[..., self.charts, :], valid[..., self.charts]
+
+    def jacobian(self, x: np.ndarray, q: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        return self.atlas.jacobian(x, self.charts[q], beta)
+
+    def jacobian_inverse(self, x: np.ndarray, q: np.ndarray, beta: np.ndarray) -> np.ndarray:
+        return self.atlas.jacobian_inverse(x, self.charts[q], beta)
+
+
 ATLASES = {"cayley": CayleyAtlas, "log": LogAtlas}
 
 

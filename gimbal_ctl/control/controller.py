@@ -36,7 +36,8 @@ class Step(NamedTuple):
 class HybridController:
     """Hybrid feedback (10)/(16) with law (12), (19) or (25) on ``atlas``.
 
-    ``delta`` is compared with ``mu1`` (first-order laws) or with ``mu2 = kx mu1`` (second-order law).
+    ``delta`` is compared with ``mu1`` (first-order laws) or with ``mu2 = kx mu1`` (second-order law). It must be
+    > 0 for the paper's guarantees; 0 gives the non-hysteretic switch (see ``synergy``), for comparison only.
     """
 
     atlas: Atlas
@@ -49,10 +50,12 @@ class HybridController:
     def __post_init__(self) -> None:
         if self.law not in LAWS:
             raise ValueError(f"unknown law {self.law!r}: expected one of {LAWS}")
-        for name in ("kx", "delta", "kxi"):
+        for name in ("kx", "kxi"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if not (np.isfinite(self.delta) and self.delta >= 0):
+            raise ValueError(f"delta must be a finite number >= 0, got {self.delta!r}")
 
     @property
     def needs_velocity(self) -> bool:

@@ -57,21 +57,19 @@ def exp(w: np.ndarray) -> np.ndarray:
 def _shepperd_basis() -> tuple[np.ndarray, np.ndarray]:
     """K = 4 p p^T is affine in R: ``vec16(K) = K0 + vec9(R) @ C`` (rows of R flattened, row-major)."""
     C = np.zeros((3, 3, 4, 4))
-    K0 = np.ones((4, 4)) * 0.0
-    K0[np.diag_indices(4)] = 1.0
     signs = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=float)
     for k in range(4):
         for i in range(3):
             C[i, i, k, k] = signs[k, i]
-    for a, (i, j) in zip((1, 2, 3), ((2, 1), (0, 2), (1, 0))):  # 4 p0 p_a = R_ij - R_ji
-        for m, n, sgn in ((0, a, 1.0), (a, 0, 1.0)):
-            C[i, j, m, n] += sgn
-            C[j, i, m, n] -= sgn
+    for a, (i, j) in enumerate(((2, 1), (0, 2), (1, 0)), start=1):  # 4 p0 p_a = R_ij - R_ji
+        for m, n in ((0, a), (a, 0)):
+            C[i, j, m, n] += 1.0
+            C[j, i, m, n] -= 1.0
     for a, b in ((1, 2), (1, 3), (2, 3)):  # 4 p_a p_b = R_(a-1)(b-1) + R_(b-1)(a-1)
         for m, n in ((a, b), (b, a)):
             C[a - 1, b - 1, m, n] += 1.0
             C[b - 1, a - 1, m, n] += 1.0
-    return K0.reshape(16), C.reshape(9, 16)
+    return np.eye(4).reshape(16), C.reshape(9, 16)
 
 
 _K0, _KC = _shepperd_basis()

@@ -5,7 +5,9 @@
 - ``W2(q, x, xi) = kx W1(q, x) + |xi|^2 / 2`` (eq. 15). The ``|xi|^2/2`` term is common to every chart, so
   ``mu2 = kx mu1`` (eq. 18): for Problem 2 the same delta acts on kx-scaled V.
 - ``mu1(q, x) = W1(q, x) - min_p W1(p, x)`` (eq. 11). Flow set ``mu <= delta``, jump set ``mu >= delta``
-  (eqs. 10, 17); an infinite W_q (x outside U_q) always lies in the jump set.
+  (eqs. 10, 17); an infinite W_q (x outside U_q) always lies in the jump set. The theory needs delta > 0;
+  ``delta = 0`` is accepted only to show what hysteresis buys: it is the discontinuous switch "jump whenever
+  another chart is strictly better" (``mu > 0``), which chatters under measurement noise.
 - Jump map ``g(x) = argmin_q W(q, x)`` (eqs. 10, 16); ties go to the lowest chart index (deterministic).
 """
 
@@ -35,9 +37,15 @@ def hysteresis_gap(W: np.ndarray, q: np.ndarray) -> np.ndarray:
         return current(W, q) - W.min(axis=-1)
 
 
+def in_flow_set(W: np.ndarray, q: np.ndarray, delta: float) -> np.ndarray:
+    """``(q, x) in C``: ``mu <= delta`` (eqs. 10, 17)."""
+    return hysteresis_gap(W, q) <= delta
+
+
 def in_jump_set(W: np.ndarray, q: np.ndarray, delta: float) -> np.ndarray:
-    """``(q, x) in D``: ``mu >= delta`` (eqs. 10, 17)."""
-    return hysteresis_gap(W, q) >= delta
+    """``(q, x) in D``: ``mu >= delta`` (eqs. 10, 17); ``mu > 0`` when delta = 0 (no hysteresis)."""
+    mu = hysteresis_gap(W, q)
+    return mu >= delta if delta > 0 else mu > 0
 
 
 def best_chart(W: np.ndarray) -> np.ndarray:

@@ -87,13 +87,15 @@ class ClosedLoop(HybridSystem):
     def sets(self, t: float, s: LoopState) -> tuple[np.ndarray, np.ndarray, _Cache]:
         measured = self._measure(s.x)
         W, beta = self.controller.potentials(measured)
-        mu = synergy.hysteresis_gap(W, s.q)
-        return mu <= self.controller.delta, mu >= self.controller.delta, _Cache(measured, W, beta)
+        return (*self._sets(W, s.q), _Cache(measured, W, beta))
+
+    def _sets(self, W: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        delta = self.controller.delta
+        return synergy.in_flow_set(W, q, delta), synergy.in_jump_set(W, q, delta)
 
     def jump(self, t: float, s: LoopState, mask: np.ndarray, cache: _Cache):
         q = np.where(mask, synergy.best_chart(cache.W), s.q)
-        mu = synergy.hysteresis_gap(cache.W, q)
-        return s._replace(q=q), mu <= self.controller.delta, mu >= self.controller.delta, cache
+        return (s._replace(q=q), *self._sets(cache.W, q), cache)
 
     def flow(self, t: float, s: LoopState, dt: float, cache: _Cache):
         u = self.controller.feedback(cache.measured, s.q, cache.beta, s.xi)

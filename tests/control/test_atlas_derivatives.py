@@ -10,7 +10,7 @@ H = 1e-6
 RTOL = 1e-6
 
 
-def _points_in_chart(atlas, q, rng, n=200, max_angle=np.deg2rad(170)):
+def _points_in_chart(atlas, q, rng, n=200, max_angle=np.pi * 170 / 180):
     """Random SO(3) points whose chart-q rotation M_q has angle below max_angle (well inside U_q)."""
     R = so3.random_uniform(rng, 4 * n)
     Rq = [np.eye(3)] + [so3.rotation(np.eye(3)[i], np.pi / 2) for i in range(3)]
@@ -54,8 +54,7 @@ def test_so3_gradient_matches_finite_differences(atlas):
     rng = np.random.default_rng(3)
     for q in range(4):
         R = _points_in_chart(atlas, q, rng, n=100)
-        beta, valid = atlas.coordinates(R)
-        b = beta[:, q, :]
+        b = atlas.coordinates(R)[0][:, q, :]
         grad = np.einsum("nji,nj->ni", atlas.jacobian(R, np.full(len(R), q), b), b - atlas.beta_identity[q])
         for i in range(3):
             w = np.eye(3)[i] * H
