@@ -5,9 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 
+from gimbal_ctl import demo
 from gimbal_ctl.sim import commands as sim_commands
 
-COMMAND_MODULES = (sim_commands,)
+COMMAND_MODULES = (sim_commands, demo)
 
 
 def build_parser() -> argparse.ArgumentParser:
