@@ -1,0 +1,60 @@
+"""``gimbal-ctl simulate`` and ``montecarlo`` as real processes: output, JSON layout, plots, errors."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+
+def gimbal_ctl(*args, check=True):
+    proc = subprocess.run([sys.executable, "-m", "gimbal_ctl.cli", *args], capture_output=True, text=True,
+                          timeout=120)
+    if check:
+        assert proc.returncode == 0, proc.stderr
+    return proc
+
+
+def test_simulate_so3_writes_json_and_plot(tmp_path):
+    out, png = tmp_path / "run.json", tmp_path / "run.png"
+    proc = gimbal_ctl("simulate", "so3", "--law", "saturated", "--atlas", "log", "--angle", "180", "--axis", "1", "1",
+                      "0", "--dt", "0.01", "--duration", "12", "--json", str(out), "--plot", str(png))
+    assert "final_error_deg" in proc.stdout and "time_to_5deg_s" in proc.stdout
+    data = json.loads(out.read_text())
+    for key in ("t", "j", "q", "error_deg", "input_norm"):
+        assert len(data[key]) == 1200
+    s = data["summary"]
+    assert s["final_error_deg"] < 0.1 and s["jumps"] >= 1 and s["peak_input"] <= np.sqrt(3) * np.pi
+    assert data["error_deg"][0] == pytest.approx(180.0)
+    assert data["j"][-1] == s["jumps"]
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_simulate_euler_start_and_so2():
+    proc = gimbal_ctl("simulate", "so3", "--euler", "10", "20", "170", "--law", "gradient", "--dt", "0.01")
+    assert "gradient law, cayley atlas" in proc.stdout
+    proc = gimbal_ctl("simulate", "so2", "--angle", "-90", "--dt", "0.01", "--duration", "15")
+    final = float(next(line.split()[1] for line in proc.stdout.splitlines() if "final_error_deg" in line))
+    assert final < 0.1
+
+
+@pytest.mark.parametrize("args,message", [
+    (["simulate", "so3", "--kx", "-1"], "kx must be"),
+    (["simulate", "so3", "--axis", "0", "0", "0"], "--axis must be a non-zero vector"),
+    (["simulate", "so4"], "invalid choice"),
+    (["simulate", "so3", "--euler", "1", "2"], "expected 3 arguments"),
+    (["montecarlo", "so3", "--samples", "5"], "at least 13"),
+])
+def test_bad_options_get_clear_errors(args, message):
+    proc = gimbal_ctl(*args, check=False)
+    assert proc.returncode != 0
+    assert message in proc.stderr
+
+
+def test_montecarlo_prints_table_and_histogram(tmp_path):
+    png = tmp_path / "hist.png"
+    proc = gimbal_ctl("montecarlo", "so3", "--samples", "40", "--workers", "2", "--chunk", "20", "--dt", "0.01",
+                      "--duration", "12", "--plot", str(png))
+    assert "fraction_converged     1" in proc.stdout
+    assert png.exists()
