@@ -42,7 +42,7 @@ def vee(M: np.ndarray) -> np.ndarray:
 
 
 def exp(w: np.ndarray) -> np.ndarray:
-    """``expm(S(w))`` by Rodrigues' formula (series below 1e-6 rad)."""
+    """``expm(S(w))`` by Rodrigues' formula, ``cos t I + a S(w) + b w w^T`` (series below 1e-6 rad)."""
     w = np.asarray(w, dtype=float)
     th2 = np.einsum("...i,...i->...", w, w)
     th = np.sqrt(th2)
@@ -50,8 +50,11 @@ def exp(w: np.ndarray) -> np.ndarray:
     safe = np.where(small, 1.0, th)
     a = np.where(small, 1.0 - th2 / 6.0, np.sin(safe) / safe)
     b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
-    K = hat(w)
-    return IDENTITY + a[..., None, None] * K + b[..., None, None] * (K @ K)
+    R = (b[..., None, None] * w[..., :, None]) * w[..., None, :] + a[..., None, None] * hat(w)
+    diag = 1.0 - b * th2  # = cos(t)
+    for i in range(3):
+        R[..., i, i] += diag
+    return R
 
 
 def _shepperd_basis() -> tuple[np.ndarray, np.ndarray]:
@@ -140,9 +143,12 @@ def rotation(axis: np.ndarray, angle: np.ndarray | float) -> np.ndarray:
 
 
 def angle(R: np.ndarray) -> np.ndarray:
-    """Rotation angle of R in [0, pi], via the quaternion (accurate near 0 and near pi)."""
-    p = quat_from_matrix(R)
-    return 2.0 * np.arctan2(np.linalg.norm(p[..., 1:], axis=-1), np.abs(p[..., 0]))
+    """Rotation angle of R in [0, pi]: ``atan2(|vee(R)|, (tr R - 1) / 2)``, i.e. atan2(sin, cos), accurate to
+    machine precision near 0 and near pi (unlike acos of the trace)."""
+    R = np.asarray(R, dtype=float)
+    s = np.linalg.norm(vee(R), axis=-1)
+    c = 0.5 * (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0)
+    return np.arctan2(s, c)
 
 
 def random_uniform(rng: np.random.Generator, size: int | tuple[int, ...]) -> np.ndarray:

@@ -37,15 +37,16 @@ def hysteresis_gap(W: np.ndarray, q: np.ndarray) -> np.ndarray:
         return current(W, q) - W.min(axis=-1)
 
 
-def in_flow_set(W: np.ndarray, q: np.ndarray, delta: float) -> np.ndarray:
-    """``(q, x) in C``: ``mu <= delta`` (eqs. 10, 17)."""
-    return hysteresis_gap(W, q) <= delta
+def sets(W: np.ndarray, q: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
+    """``((q, x) in C, (q, x) in D)``: C = ``mu <= delta``, D = ``mu >= delta`` (eqs. 10, 17); D = ``mu > 0``
+    when delta = 0 (no hysteresis)."""
+    mu = hysteresis_gap(W, q)
+    return mu <= delta, (mu >= delta if delta > 0 else mu > 0)
 
 
 def in_jump_set(W: np.ndarray, q: np.ndarray, delta: float) -> np.ndarray:
-    """``(q, x) in D``: ``mu >= delta`` (eqs. 10, 17); ``mu > 0`` when delta = 0 (no hysteresis)."""
-    mu = hysteresis_gap(W, q)
-    return mu >= delta if delta > 0 else mu > 0
+    """``(q, x) in D`` (see ``sets``)."""
+    return sets(W, q, delta)[1]
 
 
 def best_chart(W: np.ndarray) -> np.ndarray:

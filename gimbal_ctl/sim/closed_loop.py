@@ -87,15 +87,11 @@ class ClosedLoop(HybridSystem):
     def sets(self, t: float, s: LoopState) -> tuple[np.ndarray, np.ndarray, _Cache]:
         measured = self._measure(s.x)
         W, beta = self.controller.potentials(measured)
-        return (*self._sets(W, s.q), _Cache(measured, W, beta))
-
-    def _sets(self, W: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        delta = self.controller.delta
-        return synergy.in_flow_set(W, q, delta), synergy.in_jump_set(W, q, delta)
+        return (*synergy.sets(W, s.q, self.controller.delta), _Cache(measured, W, beta))
 
     def jump(self, t: float, s: LoopState, mask: np.ndarray, cache: _Cache):
         q = np.where(mask, synergy.best_chart(cache.W), s.q)
-        return (s._replace(q=q), *self._sets(cache.W, q), cache)
+        return (s._replace(q=q), *synergy.sets(cache.W, q, self.controller.delta), cache)
 
     def flow(self, t: float, s: LoopState, dt: float, cache: _Cache):
         u = self.controller.feedback(cache.measured, s.q, cache.beta, s.xi)
