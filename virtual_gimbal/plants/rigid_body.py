@@ -1,0 +1,88 @@
+"""Emulated fully actuated rigid body on SE(3) and its landmark sensor, paper section 7.
+
+- Kinematic vehicle (67)/(68): ``M_dot = M [[S(wb), vb], [0, 0]]``, inputs the body velocities (wb, vb).
+- Dynamic vehicle (86), reading of erratum E6: ``wb_dot = -J^-1 S(wb) J wb + n``, ``vb_dot = -S(wb) vb + f``,
+  inputs n (angular acceleration, ``J^-1 tau``) and f (specific force), both in the body frame.
+- Landmark sensor (77): ``[Lm; 1] = M^-1 M0 [P; 1]``, plus optional i.i.d. Gaussian noise (std in metres).
+
+Integration over dt with the inputs held: ``M+ = M exp(dt [wb, vb])`` (exact for the kinematic vehicle, the
+closed-form SE(3) exponential); the dynamic vehicle then updates (wb, vb) by an explicit Euler step.
+Batched over leading dimensions: M (..., 4, 4), velocities (..., 3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from gimbal_ctl.control import se3, so3
+from gimbal_ctl.control.se3_tracking import gyroscopic
+
+
+class RigidBodyState(NamedTuple):
+    """Pose M (..., 4, 4) and body velocities wb, vb (..., 3) (for the kinematic vehicle: the last inputs)."""
+
+    M: np.ndarray
+    wb: np.ndarray
+    vb: np.ndarray
+
+
+def _twist_step(M: np.ndarray, wb: np.ndarray, vb: np.ndarray, dt: float) -> np.ndarray:
+    return M @ se3.exp(dt * np.concatenate((wb, vb), axis=-1))
+
+
+@dataclass(frozen=True)
+class KinematicRigidBody:
+    """Eq. (67): the inputs are the body velocities."""
+
+    def step(self, s: RigidBodyState, wb: np.ndarray, vb: np.ndarray, dt: float) -> RigidBodyState:
+        return RigidBodyState(_twist_step(s.M, wb, vb, dt), np.asarray(wb), np.asarray(vb))
+
+
+@dataclass(frozen=True)
+class DynamicRigidBody:
+    """Eqs. (67) + (86) with inertia ``J`` (kg m^2, symmetric positive definite; default diag(0.1, 0.12, 0.15))."""
+
+    J: np.ndarray = field(default_factory=lambda: np.diag([0.1, 0.12, 0.15]))
+
+    def __post_init__(self) -> None:
+        J = np.asarray(self.J, dtype=float)
+        if J.shape != (3, 3) or not np.allclose(J, J.T) or np.linalg.eigvalsh(J).min() <= 0:
+            raise ValueError("inertia J must be a symmetric positive definite 3x3 matrix")
+
+    def accelerations(self, wb: np.ndarray, vb: np.ndarray, n: np.ndarray, f: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """``(wb_dot, vb_dot)`` of eq. (86)."""
+        return -gyroscopic(self.J, wb) + n, -np.einsum("...ij,...j->...i", so3.hat(wb), vb) + f
+
+    def step(self, s: RigidBodyState, n: np.ndarray, f: np.ndarray, dt: float) -> RigidBodyState:
+        wb_dot, vb_dot = self.accelerations(s.wb, s.vb, n, f)
+        return RigidBodyState(_twist_step(s.M, s.wb, s.vb, dt), s.wb + dt * wb_dot, s.vb + dt * vb_dot)
+
+
+@dataclass
+class LandmarkSensor:
+    """Body-frame landmark measurements of eq. (77): landmarks ``P`` (3, l) in the frame ``M0`` (4, 4)."""
+
+    P: np.ndarray
+    M0: np.ndarray = field(default_factory=lambda: np.eye(4))
+    noise_std: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        self.P = np.asarray(self.P, dtype=float)
+        if self.P.ndim != 2 or self.P.shape[0] != 3:
+            raise ValueError(f"landmarks P must have shape (3, l), got {self.P.shape}")
+        if not self.noise_std >= 0:
+            raise ValueError(f"noise_std must be >= 0, got {self.noise_std!r}")
+        self._world = np.asarray(self.M0, dtype=float) @ np.vstack((self.P, np.ones((1, self.P.shape[1]))))
+        self._rng = np.random.default_rng(self.seed)
+
+    def measure(self, M: np.ndarray) -> np.ndarray:
+        """``Lm`` (..., 3, l): the rows 0-2 of ``M^-1 M0 [P; 1]``, plus noise."""
+        Lm = (se3.inverse(M) @ self._world)[..., :3, :]
+        if self.noise_std > 0:
+            Lm = Lm + self.noise_std * self._rng.standard_normal(Lm.shape)
+        return Lm
