@@ -1,0 +1,67 @@
+"""The joint model: exact first-order lag integration, stops, encoder quantisation, eq. (41)."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import numpy as np
+import pytest
+
+from gimbal_ctl.control.gimbal import rotation_from_angles
+from virtual_gimbal.plants.gimbal import Joint, JointConfig, attitude
+
+
+def test_lag_integration_matches_the_analytic_ramp() -> None:
+    tau, rate = 0.02, 0.8
+    joint = Joint(JointConfig(tau=tau))
+    for _ in range(1000):
+        joint.step(0.0005, rate)
+    t = 0.5
+    assert joint.angle == pytest.approx(rate * (t - tau * (1 - math.exp(-t / tau))), abs=1e-12)
+    assert joint.velocity == pytest.approx(rate * (1 - math.exp(-t / tau)), abs=1e-12)
+
+
+def test_step_size_does_not_matter_for_a_held_reference() -> None:
+    fine, coarse = Joint(JointConfig()), Joint(JointConfig())
+    for _ in range(100):
+        fine.step(0.001, 1.0)
+    coarse.step(0.1, 1.0)
+    assert fine.angle == pytest.approx(coarse.angle, abs=1e-12)
+
+
+def test_mechanical_stops_hold_the_joint() -> None:
+    joint = Joint(JointConfig(stops=(-0.5, 0.5)))
+    for _ in range(2000):
+        joint.step(0.001, 3.0)
+    assert joint.angle == 0.5 and joint.velocity == 0.0
+    joint.step(0.001, -1.0)
+    assert joint.angle < 0.5
+
+
+def test_encoder_quantisation_and_seeded_noise() -> None:
+    joint = Joint(JointConfig(counts_per_rev=1024), angle=0.1234)
+    quantum = 2 * math.pi / 1024
+    reading = joint.encoder(random.Random(0))
+    assert abs(reading - 0.1234) <= quantum / 2
+    assert reading / quantum == pytest.approx(round(reading / quantum), abs=1e-9)
+    noisy = Joint(JointConfig(noise_std=0.01), angle=0.0)
+    a = [noisy.encoder(random.Random(7)) for _ in range(2)]
+    assert a[0] == a[1] != 0.0
+
+
+def test_attitude_is_eq_41() -> None:
+    lam = np.array([0.3, -0.2, 1.1])
+    theta, phi, psi = lam
+    rz = np.array([[math.cos(psi), -math.sin(psi), 0], [math.sin(psi), math.cos(psi), 0], [0, 0, 1]])
+    rx = np.array([[1, 0, 0], [0, math.cos(phi), -math.sin(phi)], [0, math.sin(phi), math.cos(phi)]])
+    ry = np.array([[math.cos(theta), 0, math.sin(theta)], [0, 1, 0], [-math.sin(theta), 0, math.cos(theta)]])
+    np.testing.assert_allclose(attitude(lam), rz @ rx @ ry, atol=1e-15)
+    np.testing.assert_allclose(attitude(lam), rotation_from_angles(lam), atol=0)
+
+
+def test_invalid_joint_config_is_rejected() -> None:
+    with pytest.raises(ValueError):
+        JointConfig(tau=0.0)
+    with pytest.raises(ValueError):
+        JointConfig(stops=(1.0, -1.0))

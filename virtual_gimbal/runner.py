@@ -1,0 +1,201 @@
+"""Run a :class:`~virtual_gimbal.emulator.GimbalEmulator` in real time on any python-can bus.
+
+Two threads share the emulator under one lock: a receiver (``bus.recv`` -> ``receive`` -> replies sent at
+once) and a scheduler that sleeps to the next deadline, busy-waits the last ``spin`` seconds (absolute
+deadlines plus a short spin keep 1 kHz cyclic frames within tens of microseconds of schedule on a normal
+kernel) and sends what is due. Emulator time is ``time.monotonic()`` minus the start time.
+
+State inspection: :meth:`EmulatorRunner.snapshot` (in-process) or ``state_file`` (a JSON file, rewritten
+every ``state_period`` s by atomic rename) with the true joint angles, states and faults.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import json
+import logging
+import math
+import os
+import threading
+import time
+from collections import deque
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import can
+
+from virtual_gimbal.emulator import EmulatorConfig, GimbalEmulator
+from virtual_gimbal.faults import FaultSpec
+
+log = logging.getLogger("virtual_gimbal")
+MAX_BACKLOG = 0.05  # s: real-time catch-up limit for cyclic frames
+_PR_SET_TIMERSLACK = 29
+
+
+def _tight_timer_slack() -> None:
+    """Ask Linux for 1 us timer slack on this thread (default 50 us), so sleeps wake on time."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_TIMERSLACK, 1, 0, 0, 0)
+
+
+class EmulatorRunner:
+    """Real-time driver of one emulator on one bus; use as a context manager or call start()/stop()."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        emulator: GimbalEmulator,
+        *,
+        state_file: str | Path | None = None,
+        state_period: float = 0.02,
+        record: str | Path | None = None,
+        spin: float = 0.0003,
+    ) -> None:
+        self.bus = bus
+        self.emulator = emulator
+        self.spin = spin
+        self.state_file = Path(state_file) if state_file else None
+        self.state_period = state_period
+        self.lateness: deque[float] = deque(maxlen=500_000)  # send time - scheduled time of cyclic frames, s
+        self.send_errors = 0
+        self._recorder = can.Logger(str(record)) if record else None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._rescheduled = threading.Event()
+        self._origin = 0.0
+        self._threads: list[threading.Thread] = []
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> EmulatorRunner:
+        self._origin = time.monotonic() - self.emulator.time
+        self._threads = [threading.Thread(target=self._receive_loop, name="vg-rx", daemon=True),
+                         threading.Thread(target=self._schedule_loop, name="vg-tx", daemon=True)]
+        for thread in self._threads:
+            thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._rescheduled.set()
+        for thread in self._threads:
+            thread.join(timeout=5)
+        if self._recorder is not None:
+            self._recorder.stop()
+        if self.state_file is not None:
+            self._write_state()
+
+    def __enter__(self) -> EmulatorRunner:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ inspection
+    @property
+    def now(self) -> float:
+        """Current emulator time (s)."""
+        return time.monotonic() - self._origin
+
+    @contextlib.contextmanager
+    def locked(self) -> Iterator[GimbalEmulator]:
+        """Exclusive access to the emulator (stepped to now) for inspection or setup."""
+        with self._lock:
+            self.emulator.advance(self.now)  # frames due are not lost: the scheduler sends them next
+            yield self.emulator
+
+    def snapshot(self) -> dict:
+        """The emulator's true state now (see GimbalEmulator.snapshot), plus ``wall_time``."""
+        with self._lock:
+            self._send(self.emulator.advance(self.now))
+            state = self.emulator.snapshot()
+        state["wall_time"] = time.time()
+        return state
+
+    # ------------------------------------------------------------------ threads
+    def _send(self, frames: Sequence[can.Message]) -> None:
+        """Send frames (called with the lock held)."""
+        for frame in frames:
+            try:
+                self.bus.send(frame)
+            except (can.CanError, OSError) as exc:  # a socketcand client raises BrokenPipeError
+                self.send_errors += 1
+                if self.send_errors == 1 or self.send_errors % 1000 == 0:
+                    log.warning("send failed (%d so far): %s", self.send_errors, exc)
+                continue
+            if self._recorder is not None:
+                frame.timestamp, frame.is_rx = time.time(), False
+                self._recorder.on_message_received(frame)
+
+    def _receive_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                frame = self.bus.recv(0.05)
+            except (can.CanError, OSError, ValueError) as exc:
+                log.warning("receive failed: %s", exc)
+                time.sleep(0.05)
+                continue
+            if frame is None:
+                continue
+            with self._lock:
+                if self._recorder is not None:
+                    self._recorder.on_message_received(frame)
+                now = self.now
+                self.emulator.receive(frame, now)
+                self._send(self.emulator.advance(now))
+            self._rescheduled.set()
+
+    def _schedule_loop(self) -> None:
+        _tight_timer_slack()
+        next_state = 0.0
+        while not self._stop.is_set():
+            with self._lock:
+                deadline = self.emulator.next_deadline()
+            if self.state_file is not None:
+                deadline = min(deadline, next_state)
+            if not self._wait_until(deadline):
+                continue
+            with self._lock:
+                now = self.now
+                frames = self.emulator.advance(now)
+                self._send(frames)
+            self.lateness.extend(now - f.timestamp for f in frames)
+            if self.state_file is not None and now >= next_state:
+                self._write_state()
+                next_state = now + self.state_period
+
+    def _wait_until(self, deadline: float) -> bool:
+        """Sleep, then spin, until ``deadline``; False if woken early (new deadline or stop)."""
+        remaining = deadline - self.now
+        if remaining > self.spin:
+            self._rescheduled.clear()
+            if self._rescheduled.wait(min(remaining - self.spin, 0.05)) or math.isinf(remaining):
+                return False
+            remaining = deadline - self.now
+            if remaining > self.spin:
+                return False
+        while self.now < deadline:
+            pass
+        return True
+
+    def _write_state(self) -> None:
+        assert self.state_file is not None
+        state = self.snapshot()
+        tmp = self.state_file.with_name(self.state_file.name + ".tmp")
+        tmp.write_text(json.dumps(state))
+        os.replace(tmp, self.state_file)
+
+
+def start_emulator(
+    bus: can.BusABC,
+    config: EmulatorConfig | None = None,
+    faults: Sequence[FaultSpec] = (),
+    seed: int = 0,
+    **runner_options: object,
+) -> EmulatorRunner:
+    """Build an emulator and start it in real time on ``bus`` (in-process, e.g. a python-can ``virtual``
+    bus or a hub's :meth:`~virtual_gimbal.hub.SocketcandHub.bus`). State changes go to the
+    ``virtual_gimbal`` logger. Call ``stop()`` (or use ``with``) when done; the bus stays open."""
+    emulator = GimbalEmulator(config, faults, seed, on_event=lambda t, text: log.info("t=%.4f %s", t, text),
+                              max_backlog=MAX_BACKLOG)
+    return EmulatorRunner(bus, emulator, **runner_options).start()  # type: ignore[arg-type]
