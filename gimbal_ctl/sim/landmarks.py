@@ -101,16 +101,19 @@ class LandmarkLoop(HybridSystem):
     """Vehicle ``plant`` + landmark ``sensor`` + error (82) + hybrid ``controller`` on SE(3) tracking ``trajectory``.
 
     The order follows the law: the second-order law drives a dynamic plant (inputs n, f, with inertia model
-    ``J``), the first-order laws a kinematic one (inputs wb, vb). ``project`` re-orthonormalises Re (noise)."""
+    ``J``), the first-order laws a kinematic one (inputs wb, vb). ``project`` re-orthonormalises Re (noise).
+    ``M0``, the pose of the landmark frame, is used only to record the true error ``M^-1 M0 Md`` (outputs
+    ``error_deg``, ``position_error``); the controller sees the measured one (output ``Me``)."""
 
     def __init__(self, plant: Plant, sensor: Sensor, landmarks: Landmarks, controller: HybridController,
-                 trajectory: Any, J: np.ndarray | None = None, project: bool = True) -> None:
+                 trajectory: Any, M0: np.ndarray, J: np.ndarray | None = None, project: bool = True) -> None:
         if controller.atlas.dim != 6:
             raise ValueError("the landmark loop needs a controller on the SE(3) atlas")
         if controller.needs_velocity and J is None:
             raise ValueError("the second-order law needs the inertia model J of the dynamic vehicle (86)")
         self.plant, self.sensor, self.landmarks = plant, sensor, landmarks
         self.controller, self.trajectory, self.J, self.project = controller, trajectory, J, project
+        self.M0 = np.asarray(M0, dtype=float)
 
     def initial_state(self, plant_state: Any) -> LoopState:
         """q(0) = 0 (the jump rule picks the best chart at t = 0)."""
@@ -143,9 +146,10 @@ class LandmarkLoop(HybridSystem):
             xi = u
             wb, vb = body_velocity(Me, u[..., :3], u[..., 3:], ref.wd, ref.vd)
             new = self.plant.step(x, wb, vb, dt)
-        outputs = {"q": s.q, "error_deg": np.degrees(so3.angle(Me[..., :3, :3])),
+        true = se3.inverse(x.M) @ self.M0 @ ref.Md
+        outputs = {"q": s.q, "error_deg": np.degrees(so3.angle(true[..., :3, :3])),
                    "input_norm": np.linalg.norm(u, axis=-1), "potential": synergy.current(cache.W, s.q),
-                   "position_error": np.linalg.norm(Me[..., :3, 3], axis=-1), "position": x.M[..., :3, 3],
+                   "position_error": np.linalg.norm(true[..., :3, 3], axis=-1), "position": x.M[..., :3, 3],
                    "body_rate": np.linalg.norm(wb, axis=-1), "body_speed": np.linalg.norm(vb, axis=-1),
                    "Me": Me, "xi": xi, "u": u}
         return s._replace(plant=new), outputs
