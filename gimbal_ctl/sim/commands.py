@@ -22,6 +22,10 @@ from .run import simulate_batch, summary
 from .scenarios import initial_attitudes, make_controller
 
 GAIN_OPTIONS = ("kx", "kxi", "delta", "bound")
+#: default step size per target in s (targets not listed: 0.001); other command modules may add theirs
+DEFAULT_DT: dict[str, float] = {}
+#: ``hook(command, parser)`` adds target-specific options to ``simulate`` / ``montecarlo`` (see vehicle_commands)
+OPTION_HOOKS: list[Callable[[str, argparse.ArgumentParser], None]] = []
 
 
 def _add_common(p: argparse.ArgumentParser, duration: float) -> None:
@@ -31,10 +35,15 @@ def _add_common(p: argparse.ArgumentParser, duration: float) -> None:
     p.add_argument("--kxi", type=float, help="velocity gain k_xi of the second-order law (default 1)")
     p.add_argument("--delta", type=float, help="hysteresis delta (default 1 on SO(3), 0.01 on SO(2))")
     p.add_argument("--bound", type=float, help="saturation bound b of the saturated law (default 1)")
-    p.add_argument("--dt", type=float, default=1e-3, help="step size in s (default 0.001)")
+    p.add_argument("--dt", type=float, help="step size in s (default 0.001; quadrotor 0.005, se3 0.01)")
     p.add_argument("--duration", type=float, default=duration, help=f"simulated time in s (default {duration:g})")
     p.add_argument("--json", type=Path, metavar="OUT.json", help="write the result as JSON")
     p.add_argument("--plot", type=Path, metavar="OUT.png", help="write a figure")
+
+
+def step_size(args: argparse.Namespace) -> float:
+    """``--dt``, or the target's default step size."""
+    return args.dt if args.dt is not None else DEFAULT_DT.get(args.target, 1e-3)
 
 
 def _gains(args: argparse.Namespace) -> dict[str, float]:
@@ -76,11 +85,11 @@ def simulate_kinematic(args: argparse.Namespace) -> int:
     group = args.target
     controller = make_controller(group, args.law, args.atlas, **_gains(args))
     x0 = _so3_initial(args) if group == "so3" else so2.rotation(np.radians(180.0 if args.angle is None else args.angle))
-    config = SolverConfig(dt=args.dt, duration=args.duration)
+    config = SolverConfig(dt=step_size(args), duration=args.duration)
     res, _, rec = simulate_batch(controller, group, x0[None], config, trace=True)
     trace = {k: v[:, 0] if v.ndim > 1 else v for k, v in rec.arrays().items()}
     result = summary(res) | {"group": group, "law": args.law, "atlas": args.atlas if group != "so2" else "atan2",
-                             "kx": controller.kx, "delta": controller.delta, "dt": args.dt,
+                             "kx": controller.kx, "delta": controller.delta, "dt": config.dt,
                              "duration": args.duration}
     title = f"simulate {group}: {args.law} law, {result['atlas']} atlas"
     print(format_summary(result, title))
@@ -98,7 +107,8 @@ def montecarlo_so3(args: argparse.Namespace) -> int:
     if args.samples < 13:
         raise SystemExit("error: --samples must be at least 13 (the hard set has 13 special axes)")
     x0 = initial_attitudes(args.samples, np.random.default_rng(args.seed), args.pi_fraction)
-    task = KinematicTask("so3", args.law, args.atlas, _gains(args), SolverConfig(dt=args.dt, duration=args.duration),
+    config = SolverConfig(dt=step_size(args), duration=args.duration)
+    task = KinematicTask("so3", args.law, args.atlas, _gains(args), config,
                          xi0_std=args.xi0_std)
     if args.workers > 1:
         with ProcessPoolExecutor(args.workers) as pool:
@@ -130,6 +140,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--axis", type=float, nargs=3, metavar=("X", "Y", "Z"), default=(0.0, 0.0, 1.0),
                    help="axis of the initial rotation (so3, default 0 0 1)")
     _add_common(p, duration=10.0)
+    for hook in OPTION_HOOKS:
+        hook("simulate", p)
     p.set_defaults(run=lambda a: TARGETS[a.target](a))
 
     m = sub.add_parser("montecarlo", help="simulate many initial conditions and print a result table")
@@ -141,5 +153,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     m.add_argument("--xi0-std", type=float, default=0.0, help="std of random xi(0) for the second-order law")
     _add_common(m, duration=10.0)
+    for hook in OPTION_HOOKS:
+        hook("montecarlo", m)
     m.set_defaults(run=lambda a: MONTECARLO[a.target](a))
 
