@@ -97,7 +97,8 @@ def statistics(result: BatchResult, converged_deg: float = 0.1) -> dict[str, flo
         "max_jumps": int(np.max(result.jumps)),
         "peak_input": float(np.max(result.peak_input)),
         "terminated": int(np.sum(result.termination != "")),
-    }
+    } | ({} if result.final_position_error is None else
+         {"worst_final_position_error_m": float(np.max(result.final_position_error))})
 
 
 def format_table(stats: dict[str, float], title: str = "") -> str:

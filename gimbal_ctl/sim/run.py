@@ -24,6 +24,7 @@ class BatchResult:
     peak_input: np.ndarray
     jumps: np.ndarray
     termination: np.ndarray
+    final_position_error: np.ndarray | None = None  #: |pe| at the end (SE(3) runs); None for rotation groups
 
     @staticmethod
     def from_run(rec: SummaryRecorder, arc: HybridArc) -> BatchResult:
@@ -32,7 +33,11 @@ class BatchResult:
 
     @staticmethod
     def concatenate(parts: list[BatchResult]) -> BatchResult:
-        return BatchResult(*(np.concatenate([getattr(p, f) for p in parts]) for f in BatchResult.__dataclass_fields__))
+        def cat(name: str) -> np.ndarray | None:
+            values = [getattr(p, name) for p in parts]
+            return None if any(v is None for v in values) else np.concatenate(values)
+
+        return BatchResult(*(cat(f) for f in BatchResult.__dataclass_fields__))
 
 
 def simulate_batch(controller: HybridController, group: str, x0: np.ndarray, config: SolverConfig,
