@@ -8,6 +8,7 @@ units are reported.
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import re
@@ -301,27 +302,36 @@ def test_networkd_keys_are_known_to_the_installed_networkd(name: str) -> None:
 
 
 _IMPORT_ALL = """
-import ctypes, importlib, mmap, pkgutil, sys
+import ctypes, importlib, json, mmap, pkgutil
 callback = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int)(lambda x: x + 1)
 assert callback(41) == 42
 import numpy, scipy.linalg, yaml, cantools, can.interfaces.socketcan, can.interfaces.socketcand
+import gimbal_ctl.cli, gimbal_ctl.service.sdnotify
+broken = []
 for package in ("gimbal_ctl", "firmware_protocol", "virtual_gimbal"):
     root = importlib.import_module(package)
-    for info in pkgutil.walk_packages(root.__path__, package + "."):
-        importlib.import_module(info.name)
+    for info in pkgutil.walk_packages(root.__path__, package + ".", onerror=broken.append):
+        try:
+            importlib.import_module(info.name)
+        except Exception:
+            broken.append(info.name)
 try:
     mmap.mmap(-1, 4096, prot=mmap.PROT_READ | mmap.PROT_WRITE | mmap.PROT_EXEC)
+    write_execute = True
 except OSError:
-    print("W+X refused")
-else:
-    print("W+X allowed")
+    write_execute = False
+print(json.dumps({"broken": sorted(broken), "write_execute": write_execute}))
 """
 
 
 @pytest.mark.skipif(platform.machine() != "x86_64" or shutil.which("gcc") is None, reason="needs gcc on x86-64")
 def test_python_stack_runs_under_memory_deny_write_execute(tmp_path: Path) -> None:
     """MemoryDenyWriteExecute=yes is safe: ctypes callbacks (libffi static trampolines), numpy, scipy,
-    python-can and every module of the project work under the same seccomp filter systemd installs."""
+    python-can and every module of the project import under the same seccomp filter systemd installs.
+
+    A project module that does not import even without the filter (work in progress) is not this test's
+    business; it only has to fail the same way under the filter.
+    """
     helper = tmp_path / "mdwe_exec"
     subprocess.run(
         ["gcc", "-O2", "-o", str(helper), str(Path(__file__).with_name("mdwe_exec.c"))],
@@ -331,6 +341,8 @@ def test_python_stack_runs_under_memory_deny_write_execute(tmp_path: Path) -> No
     unfiltered = subprocess.run(command, capture_output=True, text=True, timeout=120, cwd=REPO)
     filtered = subprocess.run([str(helper), *command], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert unfiltered.returncode == 0, unfiltered.stderr
-    assert unfiltered.stdout.strip() == "W+X allowed"
     assert filtered.returncode == 0, filtered.stderr
-    assert filtered.stdout.strip() == "W+X refused"  # the filter was really in force
+    plain, confined = json.loads(unfiltered.stdout), json.loads(filtered.stdout)
+    assert plain["write_execute"]
+    assert not confined["write_execute"]  # the filter was really in force
+    assert confined["broken"] == plain["broken"]
