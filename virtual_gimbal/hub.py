@@ -5,9 +5,11 @@ the emulated firmware sits) and to every other client, as on a CAN bus (no echo 
 socketcand with SocketCAN's default loopback); frames the in-process node sends go to every client.
 
 Defences against python-can 4.6's client (see virtual_gimbal/README.md):
-- the handshake race: after the rawmode ``< ok >`` a client gets no frame until it has provably read the
-  ``< ok >`` (loopback peers: its receive queue in /proc/net/tcp is empty and ours has no unacked bytes),
-  or it has sent a frame, or ``handshake_grace`` s have passed (peers we cannot inspect);
+- the handshake race: after the rawmode ``< ok >`` a client gets no frame until it has read the ``< ok >``:
+  for loopback peers, its receive queue in /proc/net/tcp is empty once the ``< ok >`` was acknowledged
+  or 2 ms after it was sent (loopback delivers within microseconds; the peer may delay its ACK by 40 ms);
+  or once it has sent a frame; or after ``handshake_grace`` s (peers we cannot inspect). Frames sent in
+  that window do not reach the new client, as on a bus it had not yet joined;
 - frames are written in the real server's format (:mod:`virtual_gimbal.socketcand_wire`);
 - no ``< error >`` is ever sent to a raw-mode client (the client would raise on it); bad input is counted;
 - a client that stops reading is disconnected once ``max_client_buffer`` bytes are pending, so it never
@@ -34,15 +36,17 @@ from virtual_gimbal.socketcand_wire import format_frame, parse_send, split_comma
 log = logging.getLogger(__name__)
 
 _HELLO, _OPENED, _PENDING, _RAW = "hello", "opened", "pending", "raw"
+LOOPBACK_DELIVERY = 0.002  # s after which loopback data we sent is surely in the peer's receive queue
 
 
 def _proc_address(host: str, port: int) -> str:
     return f"{struct.unpack('<I', socket.inet_aton(host))[0]:08X}:{port:04X}"
 
 
-def loopback_peer_drained(sock: socket.socket) -> bool | None:
-    """True if everything we sent on ``sock`` was acknowledged and read by its peer, read from
-    /proc/net/tcp (loopback IPv4 peers only); None when that cannot be known."""
+def loopback_peer_drained(sock: socket.socket, assume_delivered: bool) -> bool | None:
+    """True if the peer of ``sock`` has read everything we sent: its receive queue is empty and our data
+    was acknowledged (or ``assume_delivered``), from /proc/net/tcp (loopback IPv4 peers only); None when
+    that cannot be known."""
     try:
         ours, peer = sock.getsockname(), sock.getpeername()
         ours_text, peer_text = _proc_address(*ours[:2]), _proc_address(*peer[:2])
@@ -59,7 +63,7 @@ def loopback_peer_drained(sock: socket.socket) -> bool | None:
             unread = rx_queue
     if unacked is None or unread is None:
         return None
-    return unacked == 0 and unread == 0
+    return unread == 0 and (unacked == 0 or assume_delivered)
 
 
 class _Client:
@@ -276,8 +280,9 @@ class SocketcandHub:
             self.stats["bad_commands"] += 1
 
     def _maybe_promote(self, client: _Client) -> None:
-        drained = loopback_peer_drained(client.sock)
-        if drained or (drained is None and time.monotonic() - client.pending_since >= self.handshake_grace):
+        waited = time.monotonic() - client.pending_since
+        drained = loopback_peer_drained(client.sock, assume_delivered=waited >= LOOPBACK_DELIVERY)
+        if drained or (drained is None and waited >= self.handshake_grace):
             client.state = _RAW
             log.info("hub: client %s:%d in raw mode", *client.peer[:2])
 
