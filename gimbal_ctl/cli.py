@@ -6,9 +6,12 @@ import argparse
 import sys
 
 from gimbal_ctl import demo
+from gimbal_ctl.service import commands as service_commands
 from gimbal_ctl.sim import commands as sim_commands
+from gimbal_ctl.sim import vehicle_commands
 
-COMMAND_MODULES = (sim_commands, demo)
+# vehicle_commands registers its simulate/montecarlo targets in sim_commands, so it comes first
+COMMAND_MODULES = (vehicle_commands, sim_commands, service_commands, demo)
 
 
 def build_parser() -> argparse.ArgumentParser:

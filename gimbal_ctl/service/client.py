@@ -1,0 +1,111 @@
+"""Client of the control socket (used by the CLI, the demo and the tests) and the status formatter.
+
+The socket path is ``--socket PATH``, else ``$GIMBAL_CTL_SOCKET``, else ``/run/gimbal-ctl/control.sock``.
+Failures raise :class:`ClientError` with the CLI exit code: 3 the daemon is not running / unreachable,
+4 permission denied, 1 the daemon refused the request.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+from typing import Any
+
+from .config import DEFAULT_SOCKET
+
+EXIT_REFUSED, EXIT_UNREACHABLE, EXIT_PERMISSION = 1, 3, 4
+SOCKET_ENV = "GIMBAL_CTL_SOCKET"
+
+
+class ClientError(Exception):
+    """A request failed; ``code`` is the CLI exit code."""
+
+    def __init__(self, message: str, code: int) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+def socket_path(option: str | None) -> str:
+    """The control socket path: the option, else $GIMBAL_CTL_SOCKET, else the default."""
+    return option or os.environ.get(SOCKET_ENV) or DEFAULT_SOCKET
+
+
+class ControlClient:
+    """One connection to the daemon; :meth:`request` sends a JSON object and returns the reply object."""
+
+    def __init__(self, path: str, timeout: float = 5.0) -> None:
+        self.path = path
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self._sock.settimeout(timeout)
+        try:
+            self._sock.connect(path)
+        except (FileNotFoundError, ConnectionRefusedError) as exc:
+            self._sock.close()
+            raise ClientError(f"the daemon is not running (no listener at {path}: {exc.strerror}); start it with "
+                              f"`gimbal-ctl serve --config FILE` or `systemctl start gimbal-ctl`, or pass "
+                              f"--socket PATH / set {SOCKET_ENV}", EXIT_UNREACHABLE) from None
+        except PermissionError:
+            self._sock.close()
+            raise ClientError(f"permission denied on {path}: your user must be in the daemon's control group "
+                              f"(control.group, default 'gimbal')", EXIT_PERMISSION) from None
+        except OSError as exc:
+            self._sock.close()
+            raise ClientError(f"cannot connect to {path}: {exc}", EXIT_UNREACHABLE) from None
+        self._file = self._sock.makefile("rb")
+
+    def request(self, obj: dict[str, Any]) -> dict[str, Any]:
+        """Send one request and return the daemon's reply; raises ClientError if it is an error."""
+        try:
+            self._sock.sendall((json.dumps(obj) + "\n").encode())
+            line = self._file.readline()
+        except OSError as exc:
+            raise ClientError(f"lost the connection to the daemon at {self.path}: {exc}", EXIT_UNREACHABLE) from None
+        if not line:
+            raise ClientError(f"the daemon at {self.path} closed the connection", EXIT_UNREACHABLE)
+        reply = json.loads(line)
+        if not reply.get("ok"):
+            error = reply.get("error", "unknown error")
+            raise ClientError(error, EXIT_PERMISSION if error.startswith("permission denied") else EXIT_REFUSED)
+        return reply
+
+    def close(self) -> None:
+        self._file.close()
+        self._sock.close()
+
+    def __enter__(self) -> ControlClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def format_status(s: dict[str, Any]) -> str:
+    """A human-readable multi-line rendering of a status reply's ``status`` object."""
+    def num(v: Any, fmt: str = ".3f") -> str:
+        return "-" if v is None else format(v, fmt)
+
+    loop, bus, lat = s["loop"], s["bus"], s["loop"]["latency_us"]
+    lines = [
+        f"mode        {s['mode']}"
+        + (f"   FAULT: {s['fault']} (recovery: {s['fault_recovery']})" if s["fault"] else ""),
+        f"attitude    pitch {s['attitude']['euler_deg'][0]:9.3f}  roll {s['attitude']['euler_deg'][1]:8.3f}  "
+        f"yaw {s['attitude']['euler_deg'][2]:9.3f} deg",
+        f"reference   {s['reference']['kind'] if s['reference'] else '-'}   error {num(s['error_deg'])} deg   "
+        f"chart q {s['chart_q'] if s['chart_q'] is not None else '-'}   jumps {s['jumps']}"
+        + ("   NEAR GIMBAL LOCK (regularised)" if s["gimbal_lock"] else ""),
+        f"motor rates {' '.join(f'{r:+.4f}' for r in s['motor_rates'])} rad/s   "
+        f"rate-limited cycles {s['rate_limited_cycles']}",
+        f"loop        {loop['rate_hz']:g} Hz   cycles {loop['cycles']}   deadline misses {loop['deadline_misses']}   "
+        f"latency p50 {lat.get('p50', '-')} us p99 {lat.get('p99', '-')} us",
+        f"bus         {'connected' if bus['connected'] else 'DISCONNECTED'}   "
+        f"rx {bus['rx_frames']} tx {bus['tx_frames']}"
+        f"   malformed {sum(bus['malformed'].values())} stale {bus['stale']} repeated {bus['repeated']} "
+        f"foreign {bus['foreign']}   connects {bus['connects']}" + (f"   last error: {bus['last_error']}"
+                                                                  if bus["last_error"] else ""),
+    ]
+    for name, a in s["axes"].items():
+        faults = ",".join(a["faults"]) or "none"
+        lines.append(f"  {name:<5} node {a['node']:<2} {a['state'] or '?':<8} faults {faults:<12} "
+                     f"feedback age {num(a['feedback_age_ms'], '.1f')} ms")
+    return "\n".join(lines)

@@ -1,0 +1,125 @@
+"""The daemon commands of ``gimbal-ctl``: ``serve`` and the control-socket clients ``setpoint``, ``track``,
+``status``, ``enable``, ``disable``, ``stop``.
+
+Exit codes of the clients: 0 done, 1 the daemon refused, 2 invalid arguments or file, 3 the daemon is not
+running, 4 permission denied.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Any
+
+from .client import ClientError, ControlClient, format_status, socket_path
+from .reference import load_trajectory_file, quaternion_from
+
+
+def _client_parser(sub: Any, name: str, help_text: str) -> argparse.ArgumentParser:
+    p = sub.add_parser(name, help=help_text, description=help_text)
+    p.add_argument("--socket", metavar="PATH",
+                   help="control socket (default: $GIMBAL_CTL_SOCKET or /run/gimbal-ctl/control.sock)")
+    return p
+
+
+def add_commands(sub: Any) -> None:
+    p = sub.add_parser("serve", help="run the controller daemon", description="Run the controller daemon "
+                       "(fixed-rate loop, control socket, sd_notify) until SIGTERM.")
+    p.add_argument("--config", required=True, metavar="FILE", help="YAML configuration (see examples/gimbal-ctl.yaml)")
+    p.add_argument("--record", metavar="FILE.log", help="record all bus traffic (python-can logger, candump -L)")
+    p.set_defaults(run=_serve)
+
+    p = _client_parser(sub, "setpoint", "hold an attitude")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--euler", type=float, nargs=3, metavar=("P", "R", "Y"),
+                   help="gimbal angles pitch roll yaw of eq. (41), degrees (radians with --rad)")
+    g.add_argument("--quaternion", type=float, nargs=4, metavar=("W", "X", "Y", "Z"), help="attitude quaternion")
+    p.add_argument("--rad", action="store_true", help="--euler is in radians")
+    p.set_defaults(run=_setpoint)
+
+    p = _client_parser(sub, "track", "track a constant body rate or a trajectory file")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--rate", type=float, nargs=3, metavar=("WX", "WY", "WZ"),
+                   help="constant body rate (rad/s) from the current reference attitude")
+    g.add_argument("--file", metavar="TRAJ.yaml", help="timed attitude samples (see examples/trajectory.yaml)")
+    p.set_defaults(run=_track)
+
+    p = _client_parser(sub, "status", "show the daemon's state")
+    p.add_argument("--json", action="store_true", help="print the raw status object as JSON")
+    p.add_argument("--watch", nargs="?", type=float, const=0.5, metavar="PERIOD",
+                   help="repeat every PERIOD s (default 0.5) until Ctrl-C")
+    p.set_defaults(run=_status)
+
+    for name, text in (("enable", "enable the motors (clears axis faults) and hold or track the reference"),
+                       ("disable", "command zero and disable the motors"),
+                       ("stop", "e-stop: every axis stops at once (enable to resume)")):
+        p = _client_parser(sub, name, text)
+        p.set_defaults(run=_simple, request=name)
+
+
+def _serve(args: argparse.Namespace) -> int:
+    from .daemon import serve  # imports the daemon's dependencies only for this command
+
+    return serve(args.config, args.record)
+
+
+def _call(args: argparse.Namespace, request: dict[str, Any]) -> dict[str, Any] | None:
+    try:
+        with ControlClient(socket_path(args.socket)) as client:
+            return client.request(request)
+    except ClientError as exc:
+        print(f"gimbal-ctl {args.command}: {exc}", file=sys.stderr)
+        args.exit_code = exc.code
+        return None
+
+
+def _done(args: argparse.Namespace, reply: dict[str, Any] | None) -> int:
+    if reply is None:
+        return args.exit_code
+    print(reply.get("message", "ok"))
+    return 0
+
+
+def _setpoint(args: argparse.Namespace) -> int:
+    if args.euler is not None:
+        q = quaternion_from("euler_rad" if args.rad else "euler_deg", args.euler)
+    else:
+        try:
+            q = quaternion_from("quaternion", args.quaternion)
+        except ValueError as exc:
+            print(f"gimbal-ctl setpoint: error: --quaternion: {exc}", file=sys.stderr)
+            return 2
+    return _done(args, _call(args, {"cmd": "setpoint", "quaternion": q}))
+
+
+def _track(args: argparse.Namespace) -> int:
+    if args.rate is not None:
+        return _done(args, _call(args, {"cmd": "track", "rate": args.rate}))
+    try:
+        times, quats = load_trajectory_file(args.file)
+    except ValueError as exc:
+        print(f"gimbal-ctl track: error: {exc}", file=sys.stderr)
+        return 2
+    return _done(args, _call(args, {"cmd": "track", "samples": [[t, *q] for t, q in zip(times, quats, strict=True)]}))
+
+
+def _status(args: argparse.Namespace) -> int:
+    while True:
+        reply = _call(args, {"cmd": "status"})
+        if reply is None:
+            return args.exit_code
+        print(json.dumps(reply["status"]) if args.json else format_status(reply["status"]), flush=True)
+        if args.watch is None:
+            return 0
+        try:
+            time.sleep(args.watch)
+        except KeyboardInterrupt:
+            return 0
+        if not args.json:
+            print()
+
+
+def _simple(args: argparse.Namespace) -> int:
+    return _done(args, _call(args, {"cmd": args.request}))
