@@ -181,7 +181,7 @@ class EmulatorRunner:
     def _write_state(self) -> None:
         assert self.state_file is not None
         state = self.snapshot()
-        tmp = self.state_file.with_name(self.state_file.name + ".tmp")
+        tmp = self.state_file.with_name(f".{self.state_file.name}.{threading.get_ident()}.tmp")
         tmp.write_text(json.dumps(state))
         os.replace(tmp, self.state_file)
 

@@ -1,0 +1,139 @@
+"""``virtual-gimbal --interface socketcand --serve`` in its own process, python-can socketcand clients here."""
+
+from __future__ import annotations
+
+import json
+import logging
+import random
+import re
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+import firmware_protocol as fp
+
+logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
+VIRTUAL_GIMBAL = str(Path(sys.executable).with_name("virtual-gimbal"))
+
+
+class Emulator:
+    def __init__(self, proc: subprocess.Popen, host: str, port: int, state_file: Path) -> None:
+        self.proc, self.host, self.port, self.state_file = proc, host, port, state_file
+
+    def client(self) -> can.BusABC:
+        return can.Bus(interface="socketcand", host=self.host, port=self.port, channel="vcan0")
+
+
+@pytest.fixture
+def emulator(tmp_path: Path) -> Iterator[Emulator]:
+    state_file = tmp_path / "state.json"
+    proc = subprocess.Popen(
+        [VIRTUAL_GIMBAL, "--interface", "socketcand", "--channel", "vcan0", "--serve", "127.0.0.1:0",
+         "--watchdog-timeout", "0.25", "--initial-euler", "0", "0", "0.5", "--state-file", str(state_file),
+         "--seed", "3"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()
+    assert line.startswith("virtual-gimbal: serving socketcand vcan0 on "), line + proc.stderr.read()
+    host, port = line.rsplit(" ", 1)[1].strip().rsplit(":", 1)
+    yield Emulator(proc, host, int(port), state_file)
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait(10)
+
+
+def _decode(frames: list[can.Message]) -> list[tuple[float, fp.ProtocolMessage]]:
+    out = []
+    for frame in frames:
+        try:
+            out.append((frame.timestamp, fp.decode(frame)))
+        except fp.DecodeError:
+            continue
+    return out
+
+
+def _drain(bus: can.BusABC, seconds: float) -> list[can.Message]:
+    frames, end = [], time.monotonic() + seconds
+    while (left := end - time.monotonic()) > 0:
+        frame = bus.recv(min(left, 0.02))
+        if frame is not None:
+            frames.append(frame)
+    return frames
+
+
+def test_enable_rate_angle_and_watchdog_across_processes(emulator: Emulator) -> None:
+    bus, observer = emulator.client(), emulator.client()
+    try:
+        _drain(bus, 0.3)  # boot
+        bus.send(fp.encode_axis_command(0, fp.Command.ENABLE, 0))
+        counter, frames = fp.RollingCounter(), []
+        end = time.monotonic() + 1.2
+        while time.monotonic() < end:
+            bus.send(fp.encode_rate_command((0.0, 0.0, 0.8), counter.next()))
+            frames += _drain(bus, 0.01)
+        last_command = time.time()
+        frames += _drain(bus, 0.8)
+        decoded = _decode(frames)
+        moving = [(t, m.angle) for t, m in decoded if isinstance(m, fp.Feedback) and m.node == 3
+                  and last_command - 0.8 < t < last_command - 0.05]
+        t, angle = np.array(moving).T
+        assert np.polyfit(t, angle, 1)[0] == pytest.approx(0.8, rel=0.03)  # the angle moves at the rate
+        assert angle[0] > 0.5  # from --initial-euler
+        watchdog = [t for t, m in decoded if isinstance(m, fp.Heartbeat) and m.node == 3
+                    and m.state is fp.AxisState.FAULT and m.faults & fp.Fault.WATCHDOG]
+        assert watchdog and 0.25 - 0.03 <= watchdog[0] - last_command <= 0.25 + 0.3
+        # Another client saw this client's commands (hub fan-out) and the emulator's frames.
+        seen = _decode(_drain(observer, 0.2))
+        assert any(isinstance(m, fp.RateCommand) for _, m in seen) and any(isinstance(m, fp.Feedback) for _, m in seen)
+        # The true state (state file) agrees with the feedback up to encoder quantisation: the joint is at rest.
+        final = [m for _, m in decoded if isinstance(m, fp.Feedback) and m.node == 3][-1]
+        state = json.loads(emulator.state_file.read_text())
+        assert state["states"]["3"] == "FAULT"
+        assert state["joint_angles"][2] == pytest.approx(final.angle, abs=2 * np.pi / 2**17)
+    finally:
+        bus.shutdown()
+        observer.shutdown()
+    emulator.proc.send_signal(signal.SIGTERM)
+    _, err = emulator.proc.communicate(timeout=10)
+    assert emulator.proc.returncode == 0
+    assert "ENABLED -> FAULT (watchdog" in err
+
+
+def test_random_frame_flood_through_the_hub(emulator: Emulator) -> None:
+    bus = emulator.client()
+    try:
+        _drain(bus, 0.3)
+        rng = random.Random(9)
+        for _ in range(10_000):
+            ext = rng.random() < 0.1
+            bus.send(can.Message(arbitration_id=rng.getrandbits(29 if ext else 11), is_extended_id=ext,
+                                 data=rng.randbytes(rng.randint(0, 8))))
+        _drain(bus, 0.3)
+        bus.send(fp.encode_request(fp.Kind.VERSION, 2))
+        replies = [m for _, m in _decode(_drain(bus, 0.5)) if isinstance(m, fp.Version)]
+        assert replies and replies[0].protocol_hash == fp.PROTOCOL_HASH
+        heartbeats = [m.counter for _, m in _decode(_drain(bus, 0.3)) if isinstance(m, fp.Heartbeat) and m.node == 1]
+        assert len(heartbeats) >= 3  # still alive and cyclic
+    finally:
+        bus.shutdown()
+    emulator.proc.send_signal(signal.SIGINT)
+    _, err = emulator.proc.communicate(timeout=10)
+    assert emulator.proc.returncode == 0
+    counted = re.search(r"rx (\d+) \(ignored (\d+), malformed \{([^}]*)\}", err)
+    assert counted and int(counted.group(1)) == 10_001  # every frame reached the firmware and was counted
+    assert int(counted.group(2)) > 5000 and "'crc'" in counted.group(3)
+
+
+def test_cli_reports_fault_file_errors_with_file_and_key(tmp_path: Path) -> None:
+    path = tmp_path / "faults.yaml"
+    path.write_text("faults:\n  - type: frame_loss\n    probability: 2\n")
+    result = subprocess.run([VIRTUAL_GIMBAL, "--interface", "virtual", "--channel", "x", "--faults", str(path)],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert f"{path}: faults[0].probability: must be in [0, 1]" in result.stderr

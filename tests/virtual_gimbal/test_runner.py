@@ -1,0 +1,115 @@
+"""The emulator in real time, in-process, on python-can's ``virtual`` bus."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+import firmware_protocol as fp
+from virtual_gimbal.emulator import EmulatorConfig
+from virtual_gimbal.runner import EmulatorRunner, start_emulator
+
+
+@pytest.fixture
+def buses() -> Iterator[tuple[can.BusABC, can.BusABC]]:
+    channel = f"vg-{uuid.uuid4()}"
+    emulator_bus = can.Bus(interface="virtual", channel=channel)
+    client = can.Bus(interface="virtual", channel=channel)
+    yield emulator_bus, client
+    client.shutdown()
+    emulator_bus.shutdown()
+
+
+def _collect(bus: can.BusABC, seconds: float) -> list[can.Message]:
+    frames, end = [], time.monotonic() + seconds
+    while (left := end - time.monotonic()) > 0:
+        frame = bus.recv(min(left, 0.05))
+        if frame is not None:
+            frames.append(frame)
+    return frames
+
+
+def _decode_all(frames: list[can.Message], cls: type, node: int) -> list[tuple[float, object]]:
+    out = []
+    for frame in frames:
+        msg = fp.decode(frame)
+        if isinstance(msg, cls) and msg.node == node:
+            out.append((frame.timestamp, msg))
+    return out
+
+
+def test_enable_command_and_watchdog_in_real_time(buses: tuple[can.BusABC, can.BusABC]) -> None:
+    emulator_bus, client = buses
+    config = EmulatorConfig.default(watchdog_timeout=0.25, boot_time=0.05)
+    with start_emulator(emulator_bus, config) as runner:
+        time.sleep(0.1)
+        client.send(fp.encode_axis_command(0, fp.Command.ENABLE, 0))
+        counter, frames = fp.RollingCounter(), []
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            client.send(fp.encode_rate_command((0.5, 0.0, 0.0), counter.next()))
+            frames += _collect(client, 0.01)
+        last_command = time.time()
+        frames += _collect(client, 0.8)
+        feedback = [(t, fb.angle) for t, fb in _decode_all(frames, fp.Feedback, 1) if t < last_command - 0.1]
+        t, angle = np.array(feedback[len(feedback) // 3:]).T
+        assert np.polyfit(t, angle, 1)[0] == pytest.approx(0.5, rel=0.03)
+        faults = [t for t, hb in _decode_all(frames, fp.Heartbeat, 1) if hb.faults & fp.Fault.WATCHDOG]
+        assert faults and 0.25 - 0.02 <= faults[0] - last_command <= 0.25 + 0.25
+        state = runner.snapshot()
+        last_fb = _decode_all(frames, fp.Feedback, 1)[-1][1]
+        assert state["states"]["1"] == "FAULT"
+        assert state["joint_angles"][0] == pytest.approx(last_fb.angle, abs=2 * np.pi / 2**17)  # up to the encoder
+
+
+def test_feedback_rate_in_real_time_within_1_percent(buses: tuple[can.BusABC, can.BusABC]) -> None:
+    """The real-time scheduler over a 2 s window (the 10 s check runs on the deterministic clock)."""
+    emulator_bus, client = buses
+    with start_emulator(emulator_bus, EmulatorConfig.default(feedback_hz=500.0, boot_time=0.05)):
+        time.sleep(0.1)
+        frames = _collect(client, 2.0)
+    for node in (1, 2, 3):
+        stamps = [t for t, _ in _decode_all(frames, fp.Feedback, node)]
+        rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+        assert rate == pytest.approx(500.0, rel=0.01)
+        assert len(stamps) >= 990  # 2 s window (plus what queued before it)
+
+
+def test_state_file_is_written_atomically(buses: tuple[can.BusABC, can.BusABC], tmp_path: Path) -> None:
+    emulator_bus, _ = buses
+    path = tmp_path / "state.json"
+    with start_emulator(emulator_bus, EmulatorConfig.default(initial_angles=(0.1, -0.2, 0.3)), state_file=path,
+                        state_period=0.01):
+        reads = []
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            if path.exists():
+                reads.append(json.loads(path.read_text()))  # never a partial file
+    assert len(reads) > 10
+    assert reads[-1]["joint_angles"] == pytest.approx([0.1, -0.2, 0.3])
+    assert reads[-1]["states"] == {"1": "DISABLED", "2": "DISABLED", "3": "DISABLED"}
+    assert np.allclose(reads[-1]["attitude"], np.array(reads[-1]["attitude"]) @ np.eye(3))
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_record_is_a_log_cantools_decodes(buses: tuple[can.BusABC, can.BusABC], tmp_path: Path) -> None:
+    emulator_bus, client = buses
+    path = tmp_path / "run.log"
+    runner: EmulatorRunner = start_emulator(emulator_bus, EmulatorConfig.default(boot_time=0.05), record=path)
+    time.sleep(0.2)
+    client.send(fp.encode_axis_command(0, fp.Command.ENABLE, 0))
+    time.sleep(0.1)
+    runner.stop()
+    text = subprocess.run([str(Path(sys.executable).with_name("cantools")), "decode", str(fp.DBC_PATH)],
+                          input=path.read_text(), capture_output=True, text=True, check=True, timeout=60).stdout
+    assert "Feedback_1(" in text and "Heartbeat_3(" in text and "State: Enabled" in text
+    assert "AxisCommand_0(" in text  # received frames are recorded too
