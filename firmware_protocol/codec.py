@@ -59,36 +59,57 @@ class _KindCodec:
     layout: MessageLayout
     cls: type
     node_field: str | None
-    decoders: tuple[Callable[[int], Any], ...]
-    encoders: tuple[Callable[[Any], int], ...]
+    build: Callable[[int, bytes], Any]  # (node, payload) -> message; raises ValueError on a bad enum value
+    pack: Callable[..., bytes]  # physical values in signal order -> payload without the CRC
 
 
-def _decoder(sig: Any, annotation: str) -> Callable[[int], Any]:
+def _decode_expr(sig: Any, annotation: str, raw: str, env: dict[str, Any]) -> str:
     if annotation == "float":
-        scale, offset = sig.scale, sig.offset
-        return lambda raw: raw * scale + offset
+        return f"{raw} * {sig.scale!r} + {sig.offset!r}"
     if sig.scale != 1 or sig.offset != 0:
         raise TypeError(f"{sig.name}: a scaled signal needs a float field, not {annotation}")
-    return _CONVERTERS[annotation]
+    if annotation == "int":
+        return raw
+    env[f"conv_{raw}"] = _CONVERTERS[annotation]
+    return f"conv_{raw}({raw})"
 
 
-def _encoder(sig: Any, annotation: str) -> Callable[[Any], int]:
-    lo, hi, scale, offset = sig.raw_min, sig.raw_max, sig.scale, sig.offset
+def _encode_expr(sig: Any, annotation: str, value: str, env: dict[str, Any]) -> str:
+    lo, hi = sig.raw_min, sig.raw_max
     if sig.name == COUNTER_SIGNAL:
-        return lambda value: int(value) & 0xFF
+        return f"int({value}) & 0xFF"
     if annotation != "float":
 
-        def exact(value: Any) -> int:
-            raw = int(value)
+        def exact(v: Any, name: str = sig.name) -> int:
+            raw = int(v)
             if not lo <= raw <= hi:
-                raise ValueError(f"{sig.name} = {value!r} is outside {lo}..{hi}")
+                raise ValueError(f"{name} = {v!r} is outside {lo}..{hi}")
             return raw
 
-        return exact
+        env[f"exact_{value}"] = exact
+        return f"exact_{value}({value})"
+    scaled = f"round(({value} - {sig.offset!r}) / {sig.scale!r})"
     if sig.wrap:
-        span, half = hi - lo + 1, -lo
-        return lambda value: (round((value - offset) / scale) + half) % span - half
-    return lambda value: min(hi, max(lo, round((value - offset) / scale)))
+        return f"({scaled} + {-lo}) % {hi - lo + 1} - {-lo}"
+    return f"min({hi}, max({lo}, {scaled}))"
+
+
+def _compile(layout: MessageLayout, cls: type, node_field: str | None, annotations: list[str]) -> _KindCodec:
+    """Generate the decode and pack functions of one kind from its DBC layout (straight-line code: the
+    scales, offsets and ranges of the DBC become constants)."""
+    n = len(layout.signals)
+    raws = [f"r{i}" for i in range(n)]
+    values = [f"v{i}" for i in range(n)]
+    env: dict[str, Any] = {"unpack": layout.struct.unpack_from, "struct_pack": layout.struct.pack, "cls": cls}
+    decoded = [_decode_expr(s, a, r, env) for s, a, r in zip(layout.signals, annotations, raws, strict=True)]
+    encoded = [_encode_expr(s, a, v, env) for s, a, v in zip(layout.signals, annotations, values, strict=True)]
+    args = ", ".join(["node"] + decoded if node_field else decoded)
+    source = (
+        f"def build(node, data):\n    ({''.join(r + ', ' for r in raws)}) = unpack(data)\n    return cls({args})\n"
+        f"def pack({', '.join(values)}):\n    return struct_pack({', '.join(encoded)})\n"
+    )
+    exec(compile(source, f"<codec {layout.kind}>", "exec"), env)  # the source is built from the DBC only
+    return _KindCodec(layout=layout, cls=cls, node_field=node_field, build=env["build"], pack=env["pack"])
 
 
 def _kind_codec(kind: m.Kind) -> _KindCodec:
@@ -105,12 +126,7 @@ def _kind_codec(kind: m.Kind) -> _KindCodec:
             table = {e.value: e.name.replace("_", "").lower() for e in enum_cls}
             if table != {k: v.lower() for k, v in sig.choices.items()}:
                 raise TypeError(f"{enum_cls.__name__} {table} does not match the DBC table {sig.choices}")
-    annotations = [t for _, t in value_fields]
-    return _KindCodec(
-        layout=layout, cls=cls, node_field=node_field,
-        decoders=tuple(_decoder(s, a) for s, a in zip(layout.signals, annotations, strict=True)),
-        encoders=tuple(_encoder(s, a) for s, a in zip(layout.signals, annotations, strict=True)),
-    )
+    return _compile(layout, cls, node_field, [t for _, t in value_fields])
 
 
 _CODECS = {kind: _kind_codec(kind) for kind in m.Kind}
@@ -119,6 +135,7 @@ _BY_ID: dict[int, tuple[_KindCodec, int]] = {
 }
 _BY_TYPE = {codec.cls: codec for codec in _CODECS.values()}
 _RATE = _CODECS[m.Kind.RATE_COMMAND]
+_RATE_IDS = {node: _RATE.layout.arbitration_id(node) for node in _RATE.layout.nodes}
 
 
 def _message(arbitration_id: int, data: bytes) -> can.Message:
@@ -127,7 +144,7 @@ def _message(arbitration_id: int, data: bytes) -> can.Message:
 
 def _pack(codec: _KindCodec, arbitration_id: int, values: Sequence[Any]) -> bytes:
     try:
-        body = codec.layout.struct.pack(*[enc(v) for enc, v in zip(codec.encoders, values, strict=True)])
+        body = codec.pack(*values)
     except (OverflowError, TypeError) as exc:  # round(inf), wrong types
         raise ValueError(f"{codec.layout.kind}: cannot encode {values!r}: {exc}") from exc
     return body + bytes((frame_crc(arbitration_id, body),)) if codec.layout.has_crc else body
@@ -146,7 +163,9 @@ def encode(message: m.ProtocolMessage) -> can.Message:
 
 def encode_rate_command(rates: Sequence[float], counter: int, base_node: int = 1) -> can.Message:
     """The broadcast rate frame: ``rates[i]`` (rad/s) for node ``base_node + i`` (3 slots; the fast path)."""
-    aid = _RATE.layout.arbitration_id(base_node)
+    aid = _RATE_IDS.get(base_node)
+    if aid is None:
+        raise ValueError(f"RateCommand: base node {base_node} is not one of {min(_RATE_IDS)}..{max(_RATE_IDS)}")
     r0, r1, r2 = rates
     return _message(aid, _pack(_RATE, aid, (r0, r1, r2, counter)))
 
@@ -203,12 +222,10 @@ def decode(frame: can.Message) -> m.ProtocolMessage:
         raise DecodeError(DecodeFailure.LENGTH, aid, f"{len(data)} bytes, expected {layout.length}")
     if layout.has_crc and frame_crc(aid, data[:-1]) != data[-1]:
         raise DecodeError(DecodeFailure.CRC, aid)
-    raw = layout.struct.unpack_from(data)
     try:
-        values = [dec(r) for dec, r in zip(codec.decoders, raw, strict=True)]
+        return codec.build(node, data)
     except ValueError as exc:
         raise DecodeError(DecodeFailure.VALUE, aid, str(exc)) from exc
-    return codec.cls(node, *values) if codec.node_field else codec.cls(*values)
 
 
 def set_counter(frame: can.Message, counter: int) -> can.Message:
