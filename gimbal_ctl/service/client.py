@@ -12,8 +12,7 @@ import os
 import socket
 from typing import Any
 
-from .config import DEFAULT_SOCKET
-
+DEFAULT_SOCKET = "/run/gimbal-ctl/control.sock"  # in the unit's RuntimeDirectory=gimbal-ctl
 EXIT_REFUSED, EXIT_UNREACHABLE, EXIT_PERMISSION = 1, 3, 4
 SOCKET_ENV = "GIMBAL_CTL_SOCKET"
 

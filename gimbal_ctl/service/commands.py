@@ -14,7 +14,6 @@ import time
 from typing import Any
 
 from .client import ClientError, ControlClient, format_status, socket_path
-from .reference import load_trajectory_file, quaternion_from
 
 
 def _client_parser(sub: Any, name: str, help_text: str) -> argparse.ArgumentParser:
@@ -83,6 +82,8 @@ def _done(args: argparse.Namespace, reply: dict[str, Any] | None) -> int:
 
 
 def _setpoint(args: argparse.Namespace) -> int:
+    from .reference import quaternion_from  # numpy/scipy only for the commands that need them
+
     if args.euler is not None:
         q = quaternion_from("euler_rad" if args.rad else "euler_deg", args.euler)
     else:
@@ -95,6 +96,8 @@ def _setpoint(args: argparse.Namespace) -> int:
 
 
 def _track(args: argparse.Namespace) -> int:
+    from .reference import load_trajectory_file
+
     if args.rate is not None:
         return _done(args, _call(args, {"cmd": "track", "rate": args.rate}))
     try:

@@ -23,8 +23,9 @@ from gimbal_ctl.control.gimbal import DEFAULT_MIN_COS
 from gimbal_ctl.control.tracking import AttitudeTracker
 from gimbal_ctl.sim.scenarios import make_controller
 
+from .client import DEFAULT_SOCKET
+
 AXES = ("pitch", "roll", "yaw")
-DEFAULT_SOCKET = "/run/gimbal-ctl/control.sock"
 DEFAULT_GROUP = "gimbal"
 MAX_RATE_HZ = 1000.0
 

@@ -1,0 +1,84 @@
+"""References: constant rate and spline trajectories, including the frame of w_d (finite differences)."""
+
+import numpy as np
+import pytest
+
+from gimbal_ctl.control import so3
+from gimbal_ctl.control.gimbal import rotation_from_angles
+from gimbal_ctl.service.reference import ConstantRate, Setpoint, Trajectory, load_trajectory_file, quaternion_from
+
+
+def test_setpoint_is_constant():
+    R = so3.rotation(np.array([0.0, 1.0, 0.0]), 0.4)
+    Rd, w = Setpoint(R).sample(3.0)
+    assert np.allclose(Rd, R) and np.all(w == 0)
+
+
+def test_constant_rate_matches_the_exponential_including_skipped_cycles():
+    R0 = so3.rotation(np.array([1.0, 2.0, 3.0]), 1.0)
+    w = np.array([0.3, -0.2, 0.5])
+    ref = ConstantRate(R0, w, 0.002)
+    for t in (0.002, 0.004, 0.010, 0.5):  # 1 step, 1 step, 3 skipped, many skipped
+        Rd, wd = ref.sample(t)
+        assert np.allclose(Rd, R0 @ so3.exp(w * t), atol=1e-12)
+        assert np.allclose(wd, w)
+
+
+def _traj(period=0.001):
+    times = [0.0, 1.0, 2.0, 3.5]
+    lams = np.radians([[0, 0, 0], [20, 10, 60], [-10, -20, 150], [5, 5, 200]])
+    quats = so3.quat_from_matrix(rotation_from_angles(lams))
+    return times, quats, Trajectory(times, quats, period)
+
+
+def test_trajectory_passes_through_its_samples_and_holds_after_the_end():
+    times, quats, traj = _traj()
+    for t, q in zip(times, quats, strict=True):
+        Rd, _ = traj.sample(t)
+        assert so3.angle(Rd.T @ so3.matrix_from_quat(q)) < 1e-9
+    Rd_end, w_end = traj.sample(100.0)
+    assert so3.angle(Rd_end.T @ so3.matrix_from_quat(quats[-1])) < 1e-9 and np.all(w_end == 0)
+
+
+def test_trajectory_rate_is_the_body_rate_of_rd():
+    """w_d must satisfy Rd_dot = Rd S(w_d) (eq. 30): compare with vee(Rd^T (Rd(t+h) - Rd(t-h)) / 2h)."""
+    _, _, traj = _traj(period=1e-4)
+    h = 1e-4
+    for t in (0.3, 1.2, 2.7):
+        Rd, w = traj.sample(t)
+        Rp, _ = traj.sample(t + h)
+        Rm, _ = traj.sample(t - h)
+        w_body = so3.vee(Rd.T @ (Rp - Rm) / (2 * h))
+        w_space = so3.vee((Rp - Rm) @ Rd.T / (2 * h))
+        assert np.allclose(w, w_body, atol=2e-3 * np.linalg.norm(w_body))
+        assert not np.allclose(w, w_space, atol=1e-2)  # the test can tell the frames apart
+
+
+@pytest.mark.parametrize(("times", "quats", "match"), [
+    ([0.0], [[1, 0, 0, 0]], "at least 2 samples"),
+    ([0.0, 0.0], [[1, 0, 0, 0]] * 2, "strictly increasing"),
+    ([-1.0, 1.0], [[1, 0, 0, 0]] * 2, ">= 0"),
+    ([0.0, 1.0], [[1, 0, 0, 0], [0, 0, 0, 0]], "zero"),
+    ([0.0, 1e4], [[1, 0, 0, 0]] * 2, "trajectory too long"),
+])
+def test_trajectory_errors(times, quats, match):
+    with pytest.raises(ValueError, match=match):
+        Trajectory(times, np.array(quats, dtype=float), 0.001)
+
+
+def test_trajectory_file(tmp_path):
+    path = tmp_path / "t.yaml"
+    path.write_text("samples:\n  - {t: 0, euler_deg: [0, 0, 90]}\n  - {t: 1, quaternion: [1, 0, 0, 0]}\n")
+    times, quats = load_trajectory_file(path)
+    assert times == [0.0, 1.0]
+    assert np.allclose(quats[0], quaternion_from("euler_rad", [0, 0, np.pi / 2]))
+    assert np.allclose(so3.matrix_from_quat(np.array(quats[0])), rotation_from_angles(np.radians([0, 0, 90])))
+    path.write_text("samples:\n  - {t: 0, euler_deg: [0, 0]}\n  - {t: 1, euler_deg: [0, 0, 1]}\n")
+    with pytest.raises(ValueError, match=r"t.yaml: samples\[0\].euler_deg: expected 3 numbers"):
+        load_trajectory_file(path)
+    path.write_text("samples:\n  - {t: 0, euler: [0, 0, 0]}\n  - {t: 1, euler_deg: [0, 0, 1]}\n")
+    with pytest.raises(ValueError, match=r"samples\[0\]: expected the keys t and one of"):
+        load_trajectory_file(path)
+    path.write_text("nothing: here\n")
+    with pytest.raises(ValueError, match=r"samples: expected a list of at least 2"):
+        load_trajectory_file(path)
