@@ -8,8 +8,8 @@ Every chart q of an atlas provides (notes sections 0 and 3):
   non-singular on U_q).
 
 Charts are evaluated together: ``coordinates(x)`` returns beta of every chart, shape (..., Q, dim), and the
-domain mask (..., Q), because the jump rule (10) needs all of them. Outside U_q the coordinates are inf/nan and
-must not be used; the potential treats them as ``W = +inf`` (eq. 9).
+domain mask (..., Q), because the jump rule (10) needs all of them. Outside U_q the coordinates are not finite
+(inf or nan) and must not be used; ``synergy.potentials`` maps them to ``W = +inf`` (eq. 9) with the mask.
 """
 
 from __future__ import annotations
@@ -19,8 +19,11 @@ from abc import ABC, abstractmethod
 import numpy as np
 
 from . import so3
+from .batched import dot
 
 _HALF_SQRT2 = np.sqrt(0.5)
+# On a chart's boundary its coordinates are a division by zero (inf), which is expected: W = inf there.
+_IGNORE_DIVISION_BY_ZERO = np.errstate(divide="ignore", invalid="ignore")
 
 
 def _left_multiplication(a: np.ndarray) -> np.ndarray:
@@ -37,8 +40,9 @@ _CHART_RIGHT = np.concatenate([_left_multiplication(p).T for p in _CHART_QUATS],
 
 
 def chart_quaternions(R: np.ndarray) -> np.ndarray:
-    """Quaternions of ``M_q = R_q R`` for the four SO(3) charts, shape (..., 4, 4) = (..., chart, quaternion)."""
-    p = so3.quat_from_matrix(R)
+    """Quaternions of ``M_q = R_q R`` for the four SO(3) charts, shape (..., 4, 4) = (..., chart, quaternion),
+    each up to a common real factor (``so3.quat_direction``): the charts are invariant under ``p -> c p``."""
+    p = so3.quat_direction(R)
     return (p @ _CHART_RIGHT).reshape(p.shape[:-1] + (4, 4))
 
 
@@ -78,21 +82,18 @@ class CayleyAtlas(Atlas):
     dim = 3
     beta_identity = np.vstack((np.zeros(3), -np.eye(3)))
 
+    @_IGNORE_DIVISION_BY_ZERO
     def coordinates(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         p = chart_quaternions(x)
-        p0 = p[..., 0]
-        valid = p0 != 0.0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            beta = -p[..., 1:] / p0[..., None]
-        return beta, valid
+        return p[..., 1:] / -p[..., :1], p[..., 0] != 0.0
 
     def jacobian(self, x: np.ndarray, q: np.ndarray, beta: np.ndarray) -> np.ndarray:
         bbT = beta[..., :, None] * beta[..., None, :]
         return -0.5 * (so3.IDENTITY - so3.hat(beta) + bbT)
 
     def jacobian_inverse(self, x: np.ndarray, q: np.ndarray, beta: np.ndarray) -> np.ndarray:
-        scale = -2.0 / (1.0 + np.einsum("...i,...i->...", beta, beta))
-        return scale[..., None, None] * (so3.IDENTITY + so3.hat(beta))
+        scale = -2.0 / (1.0 + dot(beta, beta))[..., None, None]
+        return scale * (so3.IDENTITY + so3.hat(beta))
 
 
 class LogAtlas(Atlas):
@@ -107,14 +108,12 @@ class LogAtlas(Atlas):
     dim = 3
     beta_identity = np.vstack((np.zeros(3), np.eye(3)))
 
+    @_IGNORE_DIVISION_BY_ZERO
     def coordinates(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         p = chart_quaternions(x)
-        valid = p[..., 0] != 0.0
         v = so3.log_from_quat(p)
-        r = np.linalg.norm(v, axis=-1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            beta = v / (np.pi - r)[..., None]
-        return beta, valid
+        valid = p[..., 0] != 0.0
+        return v / (np.pi - np.linalg.norm(v, axis=-1))[..., None], valid
 
     @staticmethod
     def _rotation_vector(beta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -175,12 +174,11 @@ class AngleAtlas(Atlas):
     def _den(self, a: np.ndarray, shift: np.ndarray) -> np.ndarray:
         return (a + shift) * (2.0 * np.pi - shift - a)
 
+    @_IGNORE_DIVISION_BY_ZERO
     def coordinates(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         a = self.chart_angles(x)
         valid = np.stack((x[..., 0, 1] != 1.0, x[..., 1, 0] != 1.0), axis=-1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            beta = a / self._den(a, self._SHIFT)
-        return beta[..., None], valid
+        return (a / self._den(a, self._SHIFT))[..., None], valid
 
     def _derivative(self, x: np.ndarray, q: np.ndarray) -> np.ndarray:
         a = np.take_along_axis(self.chart_angles(x), np.asarray(q)[..., None], axis=-1)[..., 0]

@@ -84,8 +84,7 @@ class HybridController:
     def step(self, x: np.ndarray, q: np.ndarray, xi: np.ndarray | None = None) -> Step:
         """Apply the jump rule at (q, x), then return the input of the chosen law."""
         W, beta = self.potentials(x)
-        q = np.broadcast_to(np.asarray(q, dtype=np.intp), W.shape[:-1])
-        q_new, jumped = synergy.jump(W, q, self.delta)
+        q_new, jumped = synergy.jump(W, np.asarray(q, dtype=np.intp), self.delta)
         u = self.feedback(x, q_new, beta, xi)
         V = synergy.current(W, q_new) / (self.kx if self.needs_velocity else 1.0)
         return Step(q_new, u, jumped, V)

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .batched import matvec, rmatvec
+
 
 @dataclass(frozen=True)
 class TanhSaturation:
@@ -47,13 +49,9 @@ class AlgebraicSaturation:
         return x / np.sqrt(1.0 + (x / self.bound) ** 2)
 
 
-def _matvec(A: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return np.einsum("...ij,...j->...i", A, v)
-
-
 def gradient_law(A: np.ndarray, err: np.ndarray, kx: float) -> np.ndarray:
     """kappa1 of eq. (12): ``-kx A^T err``."""
-    return -kx * np.einsum("...ji,...j->...i", A, err)
+    return -kx * rmatvec(A, err)
 
 
 def second_order_law(A: np.ndarray, err: np.ndarray, xi: np.ndarray, kx: float, kxi: float) -> np.ndarray:
@@ -63,4 +61,4 @@ def second_order_law(A: np.ndarray, err: np.ndarray, xi: np.ndarray, kx: float, 
 
 def saturated_law(A_inv: np.ndarray, err: np.ndarray, kx: float, saturation: TanhSaturation) -> np.ndarray:
     """kappa_b of eq. (25): ``-kx A^-1 sigma_b(err)``."""
-    return -kx * _matvec(A_inv, saturation(err))
+    return -kx * matvec(A_inv, saturation(err))

@@ -16,21 +16,20 @@ from __future__ import annotations
 
 import numpy as np
 
+from .batched import dot
+
 IDENTITY = np.eye(3)
 _SMALL = 1e-6  # below this angle the series forms are used (their truncation error is below 1e-24)
+
+
+_HAT_BASIS = np.array([[0, 0, 0, 0, 0, -1, 0, 1, 0], [0, 0, 1, 0, 0, 0, -1, 0, 0], [0, -1, 0, 1, 0, 0, 0, 0, 0]],
+                      dtype=float)  # row i = S(e_i) flattened (row-major)
 
 
 def hat(v: np.ndarray) -> np.ndarray:
     """S(v) of eq. (29): the skew matrix with ``hat(v) @ w == cross(v, w)``."""
     v = np.asarray(v, dtype=float)
-    out = np.zeros(v.shape[:-1] + (3, 3))
-    out[..., 0, 1] = -v[..., 2]
-    out[..., 0, 2] = v[..., 1]
-    out[..., 1, 0] = v[..., 2]
-    out[..., 1, 2] = -v[..., 0]
-    out[..., 2, 0] = -v[..., 1]
-    out[..., 2, 1] = v[..., 0]
-    return out
+    return (v @ _HAT_BASIS).reshape(v.shape[:-1] + (3, 3))
 
 
 def vee(M: np.ndarray) -> np.ndarray:
@@ -44,7 +43,7 @@ def vee(M: np.ndarray) -> np.ndarray:
 def exp(w: np.ndarray) -> np.ndarray:
     """``expm(S(w))`` by Rodrigues' formula, ``cos t I + a S(w) + b w w^T`` (series below 1e-6 rad)."""
     w = np.asarray(w, dtype=float)
-    th2 = np.einsum("...i,...i->...", w, w)
+    th2 = dot(w, w)
     th = np.sqrt(th2)
     small = th < _SMALL
     safe = np.where(small, 1.0, th)
@@ -78,18 +77,25 @@ def _shepperd_basis() -> tuple[np.ndarray, np.ndarray]:
 _K0, _KC = _shepperd_basis()
 
 
-def quat_from_matrix(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion of R by Shepperd's method (exact at angle pi, where the trace forms fail).
+def quat_direction(R: np.ndarray) -> np.ndarray:
+    """A non-zero multiple ``c p`` (c real) of the quaternion p of R, by Shepperd's method without the final
+    normalisation: row k of ``K = 4 p p^T`` (affine in R), k the largest diagonal entry, is ``4 p_k p``.
 
-    ``K = 4 p p^T`` is affine in R; its largest diagonal entry ``4 p_k^2`` picks the row ``4 p_k p`` that is
-    divided by ``4 p_k``. The sign is such that the largest of ``|p0|, |px|, |py|, |pz|`` is positive.
+    Enough for every quantity invariant under ``p -> c p`` (the Cayley and log charts); exact at angle pi.
     """
     R = np.asarray(R, dtype=float)
-    K = (R.reshape(R.shape[:-2] + (9,)) @ _KC + _K0).reshape(R.shape[:-2] + (4, 4))
-    diag = np.diagonal(K, axis1=-2, axis2=-1)
-    k = np.argmax(diag, axis=-1)[..., None]
-    row = np.take_along_axis(K, k[..., None], axis=-2)[..., 0, :]
-    return row / (2.0 * np.sqrt(np.take_along_axis(diag, k, axis=-1)))
+    batch = R.shape[:-2]
+    K = R.reshape(batch + (9,)) @ _KC + _K0  # vec16(K), row-major
+    k = K[..., ::5].argmax(axis=-1)  # the diagonal of K
+    K = K.reshape(batch + (4, 4))
+    return K[k] if not batch else np.take_along_axis(K, k[..., None, None], axis=-2)[..., 0, :]
+
+
+def quat_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion of R (Shepperd's method, exact at angle pi where the trace forms fail); the sign is such
+    that the largest of ``|p0|, |px|, |py|, |pz|`` is positive."""
+    p = quat_direction(R)
+    return p / np.linalg.norm(p, axis=-1, keepdims=True)
 
 
 def matrix_from_quat(p: np.ndarray) -> np.ndarray:
@@ -115,7 +121,8 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def log_from_quat(p: np.ndarray) -> np.ndarray:
-    """``vee(logm(R))`` from the quaternion of R, ``v = 2 atan2(|pv|, |p0|) sign(p0) pv / |pv|``.
+    """``vee(logm(R))`` from the quaternion p of R (or any non-zero multiple of it), ``v = 2 atan2(|pv|, |p0|)
+    sign(p0) pv / |pv|``.
 
     Returns the rotation vector of angle in [0, pi]; at angle exactly pi (p0 = 0) the axis sign follows pv.
     Accurate to machine precision near pi, unlike acos-based forms (notes section 4).

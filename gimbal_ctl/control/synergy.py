@@ -15,46 +15,49 @@ from __future__ import annotations
 
 import numpy as np
 
+from .batched import dot
+
 
 def potentials(beta: np.ndarray, in_domain: np.ndarray, beta_identity: np.ndarray) -> np.ndarray:
     """``W1(q, x)`` for every chart, shape (..., Q): V_q of eq. (22) on U_q, ``+inf`` outside (eq. 9)."""
     d = beta - beta_identity
-    with np.errstate(invalid="ignore", over="ignore"):
-        v = 0.5 * np.einsum("...qi,...qi->...q", d, d)
-    return np.where(in_domain & np.isfinite(v), v, np.inf)
+    return np.where(in_domain, 0.5 * dot(d, d), np.inf)
 
 
 def current(values: np.ndarray, q: np.ndarray) -> np.ndarray:
     """The entry of chart q of a per-chart array (..., Q, ...) -> (..., ...)."""
     q = np.asarray(q)
+    if q.ndim == 0:  # one system (the daemon): plain indexing
+        return values[q]
     idx = q.reshape(q.shape + (1,) * (values.ndim - q.ndim))
     return np.take_along_axis(values, idx, axis=q.ndim).squeeze(q.ndim)
 
 
 def hysteresis_gap(W: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """``mu(q, x) = W(q, x) - min_p W(p, x)`` (eqs. 11, 18); ``+inf`` when x is outside U_q."""
+    """``mu(q, x) = W(q, x) - min_p W(p, x)`` (eqs. 11, 18); ``+inf`` when x is outside U_q, nan when x is in
+    no chart at all (possible only for a ``ChartSubset``)."""
     with np.errstate(invalid="ignore"):
         return current(W, q) - W.min(axis=-1)
 
 
 def sets(W: np.ndarray, q: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
     """``((q, x) in C, (q, x) in D)``: C = ``mu <= delta``, D = ``mu >= delta`` (eqs. 10, 17); D = ``mu > 0``
-    when delta = 0 (no hysteresis)."""
+    when delta = 0 (no hysteresis). A state in no chart is in neither."""
     mu = hysteresis_gap(W, q)
     return mu <= delta, (mu >= delta if delta > 0 else mu > 0)
 
 
-def in_jump_set(W: np.ndarray, q: np.ndarray, delta: float) -> np.ndarray:
-    """``(q, x) in D`` (see ``sets``)."""
-    return sets(W, q, delta)[1]
-
-
 def best_chart(W: np.ndarray) -> np.ndarray:
     """The jump map ``g(x) = argmin_q W(q, x)`` (eqs. 10, 16), lowest index on ties."""
-    return np.argmin(W, axis=-1)
+    return W.argmin(axis=-1)
 
 
 def jump(W: np.ndarray, q: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
-    """Apply the jump rule: ``(q+, jumped)`` where ``q+ = g(x)`` on the jump set and ``q`` elsewhere."""
-    jumped = in_jump_set(W, q, delta)
-    return np.where(jumped, best_chart(W), q), jumped
+    """Apply the jump rule: ``(q+, jumped)`` where ``q+ = g(x)`` on the jump set and ``q`` elsewhere.
+
+    Written as ``W_q >= W_g + delta`` (the same set as ``mu >= delta``), which needs no inf - inf.
+    """
+    best = best_chart(W)
+    W_q, W_best = current(W, q), current(W, best)
+    jumped = W_q >= W_best + delta if delta > 0 else W_q > W_best
+    return np.where(jumped, best, q), jumped

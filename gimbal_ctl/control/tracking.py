@@ -11,17 +11,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import so3
+from .batched import rmatvec
 from .controller import HybridController
 
 
 def tracking_error(R: np.ndarray, Rd: np.ndarray) -> np.ndarray:
     """``Re = Rd^T R``."""
-    return np.swapaxes(Rd, -1, -2) @ R
+    return Rd.mT @ R
 
 
 def body_rate(w_e: np.ndarray, Re: np.ndarray, w_d: np.ndarray) -> np.ndarray:
     """``w_b = w_e + Re^T w_d`` (eq. 32 solved for w_b)."""
-    return w_e + np.einsum("...ji,...j->...i", Re, w_d)
+    return w_e + rmatvec(Re, w_d)
 
 
 @dataclass

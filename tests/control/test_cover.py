@@ -12,7 +12,10 @@ NU_MAX = {"cayley": 10.399, "log": 18.324}
 
 
 def _min_potential(atlas, x):
-    return synergy.potentials(*atlas.coordinates(x), atlas.beta_identity).min(axis=-1)
+    beta, in_domain = atlas.coordinates(x)
+    W = synergy.potentials(beta, in_domain, atlas.beta_identity)
+    assert np.isinf(W[~in_domain]).all() and np.isfinite(W[in_domain]).all()
+    return W.min(axis=-1)
 
 
 @pytest.mark.parametrize("name,atlas", [("cayley", CayleyAtlas()), ("log", LogAtlas())])
