@@ -1,0 +1,12 @@
+"""Run every benchmark script in this folder, one process each: ``python -m benchmarks``."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+if __name__ == "__main__":
+    failed = 0
+    for script in sorted(Path(__file__).parent.glob("bench_*.py")):
+        print(f"== {script.name}", flush=True)
+        failed += subprocess.call([sys.executable, str(script), *sys.argv[1:]]) != 0
+    sys.exit(1 if failed else 0)
