@@ -8,5 +8,5 @@ if __name__ == "__main__":
     failed = 0
     for script in sorted(Path(__file__).parent.glob("bench_*.py")):
         print(f"== {script.name}", flush=True)
-        failed += subprocess.call([sys.executable, str(script), *sys.argv[1:]]) != 0
+        failed += subprocess.call([sys.executable, str(script)]) != 0
     sys.exit(1 if failed else 0)
