@@ -18,6 +18,7 @@ Conventions of eq. (50): inertial z down, ``v_dot = g e3 - (T / m) r3`` with ``r
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -73,20 +74,20 @@ class PositionController:
                  a_d: np.ndarray, j_d: np.ndarray) -> ThrustCommand:
         """T and w12 for the state (p, v, R) and the reference position, velocity, acceleration and jerk."""
         t_min, t_max = self.thrust_bounds
-        a = (a_d - self.kp * self.bound_p * np.tanh((p - p_d) / self.bound_p)
-             - self.kd * self.bound_v * np.tanh((v - v_d) / self.bound_v))
+        a = (a_d - (self.kp * self.bound_p) * np.tanh((p - p_d) / self.bound_p)
+             - (self.kd * self.bound_v) * np.tanh((v - v_d) / self.bound_v))
         F = -a
         F[..., 2] = np.maximum(F[..., 2] + self.gravity, t_min / self.mass)
-        h = np.linalg.norm(F[..., :2], axis=-1)
-        h_max = np.tan(self.tilt_max) * F[..., 2]
-        F[..., :2] *= (np.minimum(h, h_max) / np.where(h > 0, h, 1.0))[..., None]
-        nF = np.linalg.norm(F, axis=-1)
+        h = np.sqrt(F[..., 0] ** 2 + F[..., 1] ** 2)
+        scale = np.minimum(1.0, math.tan(self.tilt_max) * F[..., 2] / np.maximum(h, 1e-300))
+        F[..., :2] *= scale[..., None]
+        nF = np.sqrt(np.einsum("...i,...i->...", F, F))
         r3d = F / nF[..., None]
         thrust = np.clip(self.mass * nF, t_min, t_max)
-        j_d = np.broadcast_to(j_d, r3d.shape)
-        r3d_dot = (-j_d + r3d * np.einsum("...i,...i->...", r3d, j_d)[..., None]) / nF[..., None]
+        r3d_dot = (r3d * np.einsum("...i,...i->...", r3d, j_d)[..., None] - j_d) / nF[..., None]
         b = np.einsum("...ji,...j->...i", R, self.k_tilt * r3d + r3d_dot)
-        w12 = np.stack((-b[..., 1], b[..., 0], np.zeros(b.shape[:-1])), axis=-1)
-        n = np.linalg.norm(w12, axis=-1)
-        w12 *= (np.minimum(n, self.tilt_rate_max) / np.where(n > 0, n, 1.0))[..., None]
+        w12 = np.zeros_like(b)
+        w12[..., 0], w12[..., 1] = -b[..., 1], b[..., 0]
+        n = np.sqrt(w12[..., 0] ** 2 + w12[..., 1] ** 2)
+        w12 *= np.minimum(1.0, self.tilt_rate_max / np.maximum(n, 1e-300))[..., None]
         return ThrustCommand(thrust, w12, r3d, r3d_dot, np.arccos(np.clip(r3d[..., 2], -1.0, 1.0)))

@@ -15,6 +15,7 @@ S(wd) vd``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Protocol
 
@@ -66,22 +67,27 @@ class PoseTrajectory:
     heave: float = 0.5
 
     def __call__(self, t: float) -> DesiredPose:
-        psi, dpsi = self.yaw_rate * t, self.yaw_rate
-        phi = self.roll_amp * np.sin(self.roll_freq * t)
-        dphi = self.roll_amp * self.roll_freq * np.cos(self.roll_freq * t)
+        dpsi = self.yaw_rate
+        cz, sz = math.cos(dpsi * t), math.sin(dpsi * t)
+        phi = self.roll_amp * math.sin(self.roll_freq * t)
+        dphi = self.roll_amp * self.roll_freq * math.cos(self.roll_freq * t)
         ddphi = -self.roll_freq**2 * phi
-        e1, e3 = np.eye(3)[0], np.eye(3)[2]
-        Rd = so3.rotation(e3, psi) @ so3.rotation(e1, phi)
+        cx, sx = math.cos(phi), math.sin(phi)
+        # Rd = R(e3, psi) R(e1, phi) in closed form
+        Rd = np.array([[cz, -sz * cx, sz * sx], [sz, cz * cx, -cz * sx], [0.0, sx, cx]])
         W, r, h = self.rate, self.radius, self.heave
-        c, s, c2, s2 = np.cos(W * t), np.sin(W * t), np.cos(2 * W * t), np.sin(2 * W * t)
+        c, s, c2, s2 = math.cos(W * t), math.sin(W * t), math.cos(2 * W * t), math.sin(2 * W * t)
         pd = np.array([r * c, r * s, h * s2])
         dpd = np.array([-r * W * s, r * W * c, 2 * h * W * c2])
         ddpd = np.array([-r * W**2 * c, -r * W**2 * s, -4 * h * W**2 * s2])
-        wd = np.array([dphi, dpsi * np.sin(phi), dpsi * np.cos(phi)])
-        wd_dot = np.array([ddphi, dpsi * np.cos(phi) * dphi, -dpsi * np.sin(phi) * dphi])
+        wd = np.array([dphi, dpsi * sx, dpsi * cx])
+        wd_dot = np.array([ddphi, dpsi * cx * dphi, -dpsi * sx * dphi])
         vd = Rd.T @ dpd
-        vd_dot = Rd.T @ ddpd - np.cross(wd, vd)
-        return DesiredPose(se3.compose(Rd, pd), wd, vd, wd_dot, vd_dot)
+        vd_dot = Rd.T @ ddpd - np.array([wd[1] * vd[2] - wd[2] * vd[1], wd[2] * vd[0] - wd[0] * vd[2],
+                                         wd[0] * vd[1] - wd[1] * vd[0]])  # - S(wd) vd
+        Md = np.eye(4)
+        Md[:3, :3], Md[:3, 3] = Rd, pd
+        return DesiredPose(Md, wd, vd, wd_dot, vd_dot)
 
 
 class LoopState(NamedTuple):

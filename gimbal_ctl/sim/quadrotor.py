@@ -132,10 +132,12 @@ class QuadrotorLoop(HybridSystem):
         u = self.controller.feedback(cache.Rz, s.q, cache.beta, s.xi)
         w_bar = u[..., 0] if s.xi is None else s.xi[..., 0]
         w3 = yaw_rate(x.R, cmd.w12, ref.rd, ref.rd_dot, w_bar)
-        w_b = cmd.w12 + w3[..., None] * np.array([0.0, 0.0, 1.0])
+        w_b = cmd.w12.copy()
+        w_b[..., 2] = w3
+        dp = x.p - ref.p
         outputs = {"q": s.q, "error_deg": np.degrees(np.abs(so2.angle(cache.Rz))),
-                   "input_norm": np.linalg.norm(u, axis=-1), "potential": synergy.current(cache.W, s.q),
-                   "position": x.p, "position_error": np.linalg.norm(x.p - ref.p, axis=-1),
+                   "input_norm": np.abs(u[..., 0]), "potential": synergy.current(cache.W, s.q),
+                   "position": x.p, "position_error": np.sqrt(np.einsum("...i,...i->...", dp, dp)),
                    "thrust": cmd.thrust, "tilt_deg": np.degrees(np.arccos(np.clip(x.R[..., 2, 2], -1.0, 1.0))),
                    "tilt_cmd_deg": np.degrees(cmd.tilt), "w_bar": w_bar, "w_b": w_b, "Rz": cache.Rz}
         new = self.plant.step(x, cmd.thrust, w_b, dt)

@@ -1,0 +1,206 @@
+"""The ``simulate quadrotor|se3`` and ``montecarlo se3`` targets of ``gimbal-ctl`` (paper sections 6 and 7).
+
+This is the wiring layer: it builds the emulated plants of ``virtual_gimbal.plants`` and hands them to the
+closed loops of ``sim.quadrotor`` and ``sim.landmarks``. ``add_commands`` registers the targets, their default
+step sizes (quadrotor 5 ms, se3 10 ms) and their options in ``sim.commands``; it must run before
+``sim.commands.add_commands`` (see ``cli.COMMAND_MODULES``). Output conventions are those of ``simulate so3``:
+a printed summary, ``--json`` with the arrays t, j, q, error_deg, input_norm (plus the vehicle's own) and a
+"summary" object, ``--plot`` PNG.
+
+Scenarios. quadrotor: ``figure-eight`` (default; 2 m half-width, period 10 s, heading along the path) and
+``hover``, both from a heading error ``--angle`` (default 180 deg) and a position offset ``--offset``
+(default 1 -1 0.5 m). se3: ``pi-offset`` (default: Re(0) a rotation of angle ``--angle`` (180) about
+``--axis``, pe(0) = ``--offset`` (default 8 -6 4 m), moving target ``PoseTrajectory``), ``noisy`` (the same
+with 1 cm landmark noise unless ``--noise`` is given) and ``fixed-target`` (Md constant).
+"""
+
+from __future__ import annotations
+
+import argparse
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from gimbal_ctl.control import se3, so3
+from gimbal_ctl.control.landmarks import Landmarks
+from gimbal_ctl.control.position import PositionController
+from virtual_gimbal.plants.quadrotor import Quadrotor, QuadrotorState
+from virtual_gimbal.plants.rigid_body import DynamicRigidBody, KinematicRigidBody, LandmarkSensor, RigidBodyState
+
+from . import commands
+from . import landmarks as lm_sim
+from . import quadrotor as quad_sim
+from .hybrid import SolverConfig
+from .montecarlo import format_table, run_montecarlo, statistics
+from .plots import plot_histograms
+from .run import BatchResult, summary
+from .scenarios import make_controller
+from .vehicle_plots import plot_vehicle_trace
+
+QUADROTOR_SCENARIOS = ("figure-eight", "hover")
+SE3_SCENARIOS = ("pi-offset", "noisy", "fixed-target")
+DEFAULT_NOISE = 0.01  #: landmark noise of the "noisy" scenario, m
+PATH_STRIDE = 10  #: the reference path is drawn at every 10th step
+CONVERGED_POSITION = 0.01  #: montecarlo se3 exit code 0 needs every |pe| below this (m) and the angle < 0.1 deg
+
+
+def _reference(name: str) -> Any:
+    return quad_sim.FigureEight() if name == "figure-eight" else quad_sim.Hover()
+
+
+def simulate_quadrotor(args: argparse.Namespace) -> int:
+    """``simulate quadrotor``: plant (50), saturated position loop, hybrid yaw on SO(2) (atan2 atlas)."""
+    scenario = args.scenario or "figure-eight"
+    if scenario not in QUADROTOR_SCENARIOS:
+        raise ValueError(f"unknown quadrotor scenario {scenario!r}: expected one of {QUADROTOR_SCENARIOS}")
+    reference = _reference(scenario)
+    controller = make_controller("so2", args.law, **commands._gains(args))
+    plant = Quadrotor(mass=args.mass, gravity=args.gravity)
+    loop = quad_sim.QuadrotorLoop(plant, controller, PositionController(mass=args.mass, gravity=args.gravity),
+                                  reference)
+    heading = 180.0 if args.angle is None else args.angle
+    p0, v0, R0 = quad_sim.initial_pose(reference, heading, tuple(args.offset or (1.0, -1.0, 0.5)))
+    config = SolverConfig(dt=commands.step_size(args), duration=args.duration)
+    arc, rec = quad_sim.simulate(loop, QuadrotorState(p0[None], v0[None], R0[None]), config)
+    trace = {k: v[:, 0] for k, v in rec.arrays().items() if k != "t"} | {"t": rec.arrays()["t"]}
+    n_tail = max(1, round(min(5.0, args.duration) / config.dt))
+    result = summary(BatchResult.from_run(rec, arc)) | {
+        "final_position_error_m": float(trace["position_error"][-1]),
+        "max_position_error_last_5s_m": float(trace["position_error"][-n_tail:].max()),
+        "max_heading_error_last_5s_deg": float(trace["error_deg"][-n_tail:].max()),
+        "thrust_range_N": [float(trace["thrust"].min()), float(trace["thrust"].max())],
+        "max_tilt_deg": float(trace["tilt_deg"].max()),
+        "scenario": scenario, "law": args.law, "atlas": "atan2", "kx": controller.kx, "delta": controller.delta,
+        "mass": args.mass, "gravity": args.gravity, "initial_heading_error_deg": heading, "dt": config.dt,
+        "duration": args.duration}
+    title = f"simulate quadrotor ({scenario}): {args.law} law on SO(2)"
+    print(commands.format_summary(result, title))
+    ref_path = np.array([reference(t).p for t in trace["t"][::PATH_STRIDE]])
+    arrays = {k: trace[k] for k in ("t", "j", "q", "error_deg", "input_norm", "position", "position_error",
+                                    "thrust", "tilt_deg", "w_bar")}
+    arrays["w_b"] = trace["w_b"]
+    inputs = {"thrust T [N]": trace["thrust"], "tilt [deg]": trace["tilt_deg"],
+              "|w_bar|, |w_b| [rad/s]": np.stack((np.abs(trace["w_bar"]), np.linalg.norm(trace["w_b"], axis=-1)), 1)}
+    commands._write_outputs(args, arrays, result, title, lambda p: plot_vehicle_trace(
+        trace, p, title, "heading error", inputs, reference_path=ref_path, z_label="z [m] (down)"))
+    return 0
+
+
+def _landmark_loop(law: str, atlas: str, gains: dict[str, float], noise_std: float, seed: int,
+                   trajectory: Any) -> lm_sim.LandmarkLoop:
+    P, M0 = lm_sim.default_landmarks()
+    dynamic = law == "second-order"
+    plant = DynamicRigidBody() if dynamic else KinematicRigidBody()
+    return lm_sim.LandmarkLoop(plant, LandmarkSensor(P, M0, noise_std=noise_std, seed=seed), Landmarks(P),
+                               make_controller("se3", law, atlas, **gains), trajectory, M0,
+                               J=plant.J if dynamic else None)
+
+
+def _run_landmarks(loop: lm_sim.LandmarkLoop, Me0: np.ndarray, config: SolverConfig, trace: bool):
+    z = np.zeros((len(Me0), 3))
+    M = lm_sim.initial_poses(loop.trajectory, Me0, loop.M0)
+    return lm_sim.simulate(loop, RigidBodyState(M, z, z), config, trace=trace)
+
+
+def simulate_se3(args: argparse.Namespace) -> int:
+    """``simulate se3``: vehicle (67) or (86), landmark measurements, Me of (82), hybrid control on SE(3)."""
+    scenario = args.scenario or "pi-offset"
+    if scenario not in SE3_SCENARIOS:
+        raise ValueError(f"unknown se3 scenario {scenario!r}: expected one of {SE3_SCENARIOS}")
+    noise = args.noise if args.noise is not None else (DEFAULT_NOISE if scenario == "noisy" else 0.0)
+    trajectory = (lm_sim.PoseTrajectory(yaw_rate=0.0, roll_amp=0.0, radius=0.0, heave=0.0)
+                  if scenario == "fixed-target" else lm_sim.PoseTrajectory())
+    loop = _landmark_loop(args.law, args.atlas, commands._gains(args), noise, args.seed, trajectory)
+    Re0 = commands._so3_initial(args)
+    Me0 = se3.compose(Re0, np.asarray(args.offset or (8.0, -6.0, 4.0), dtype=float))[None]
+    config = SolverConfig(dt=commands.step_size(args), duration=args.duration)
+    arc, rec = _run_landmarks(loop, Me0, config, trace=True)
+    raw = rec.arrays()
+    trace = {k: v[:, 0] for k, v in raw.items() if k != "t"} | {"t": raw["t"]}
+    result = summary(BatchResult.from_run(rec, arc)) | {
+        "final_position_error_m": float(trace["position_error"][-1]),
+        "peak_body_rate": float(trace["body_rate"].max()), "peak_body_speed": float(trace["body_speed"].max()),
+        "scenario": scenario, "law": args.law, "atlas": args.atlas, "kx": loop.controller.kx,
+        "delta": loop.controller.delta, "noise_std_m": noise, "landmarks": loop.landmarks.count,
+        "initial_angle_deg": float(np.degrees(so3.angle(Re0))),
+        "initial_offset_m": float(np.linalg.norm(Me0[0, :3, 3])), "dt": config.dt, "duration": args.duration}
+    title = f"simulate se3 ({scenario}): {args.law} law, {args.atlas} atlas, landmarks"
+    print(commands.format_summary(result, title))
+    ref_path = np.array([(loop.M0 @ trajectory(t).Md)[:3, 3] for t in trace["t"][::PATH_STRIDE]])
+    arrays = {k: trace[k] for k in ("t", "j", "q", "error_deg", "input_norm", "position", "position_error",
+                                    "body_rate", "body_speed")}
+    inputs = {"|u| (law)": trace["input_norm"], "|w_b| [rad/s]": trace["body_rate"],
+              "|v_b| [m/s]": trace["body_speed"]}
+    commands._write_outputs(args, arrays, result, title, lambda p: plot_vehicle_trace(
+        trace, p, title, "attitude error", inputs, reference_path=ref_path))
+    return 0
+
+
+@dataclass(frozen=True)
+class LandmarkTask:
+    """Monte-Carlo task: a chunk of initial errors Me(0) through the landmark loop (picklable)."""
+
+    law: str
+    atlas: str = "cayley"
+    gains: dict[str, float] = field(default_factory=dict)
+    config: SolverConfig = field(default_factory=SolverConfig)
+    noise_std: float = 0.0
+
+    def __call__(self, Me0: np.ndarray, seed: int) -> BatchResult:
+        loop = _landmark_loop(self.law, self.atlas, self.gains, self.noise_std, seed, lm_sim.PoseTrajectory())
+        arc, rec = _run_landmarks(loop, Me0, self.config, trace=False)
+        result = BatchResult.from_run(rec, arc)
+        result.final_position_error = rec.final_position_error
+        return result
+
+
+def montecarlo_se3(args: argparse.Namespace) -> int:
+    """``montecarlo se3``: initial errors with the hard set (angle pi, |pe| = max offset) and uniform poses."""
+    if args.samples < 13:
+        raise SystemExit("error: --samples must be at least 13 (the hard set has 13 special axes)")
+    Me0 = lm_sim.initial_errors(args.samples, np.random.default_rng(args.seed), args.max_offset, args.pi_fraction)
+    config = SolverConfig(dt=commands.step_size(args), duration=args.duration)
+    task = LandmarkTask(args.law, args.atlas, commands._gains(args), config, args.noise or 0.0)
+    if args.workers > 1:
+        with ProcessPoolExecutor(args.workers) as pool:
+            result = run_montecarlo(task, Me0, pool, chunk_size=args.chunk, seed=args.seed)
+    else:
+        result = run_montecarlo(task, Me0, None, chunk_size=args.chunk, seed=args.seed)
+    stats = statistics(result)
+    title = (f"montecarlo se3: {args.law} law, {args.atlas} atlas, {args.samples} samples, {args.duration:g} s, "
+             f"landmark noise {args.noise or 0.0:g} m")
+    print(format_table(stats, title))
+    arrays = {"final_error_deg": result.final_error_deg, "final_position_error_m": result.final_position_error,
+              "t_5deg": result.t_5deg, "t_0.1deg": result.t_01deg, "jumps": result.jumps,
+              "peak_input": result.peak_input}
+    commands._write_outputs(args, {k: np.where(np.isfinite(v), v, -1) for k, v in arrays.items()}, stats, title,
+                            lambda p: plot_histograms(result, p, title))
+    ok = stats["fraction_converged"] == 1.0 and stats["worst_final_position_error_m"] < CONVERGED_POSITION
+    return 0 if ok else 1
+
+
+def _options(command: str, p: argparse.ArgumentParser) -> None:
+    if command == "simulate":
+        p.add_argument("--scenario", help=f"quadrotor: {'|'.join(QUADROTOR_SCENARIOS)} (default figure-eight); "
+                                          f"se3: {'|'.join(SE3_SCENARIOS)} (default pi-offset)")
+        p.add_argument("--offset", type=float, nargs=3, metavar=("X", "Y", "Z"),
+                       help="initial position offset in m (quadrotor: from the reference start, default 1 -1 0.5; "
+                            "se3: pe(0), default 8 -6 4)")
+        p.add_argument("--mass", type=float, default=1.0, help="quadrotor mass in kg (default 1)")
+        p.add_argument("--gravity", type=float, default=9.81, help="quadrotor gravity in m/s^2 (default 9.81)")
+        p.add_argument("--seed", type=int, default=0, help="se3 landmark-noise seed (default 0)")
+    else:
+        p.add_argument("--max-offset", type=float, default=10.0, help="se3: radius of the pe(0) ball, m (default 10)")
+    p.add_argument("--noise", type=float, metavar="STD",
+                   help="se3 landmark measurement noise std in m (default 0; scenario noisy: 0.01)")
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    """Register the vehicle targets in ``sim.commands`` (call before ``sim.commands.add_commands``)."""
+    commands.TARGETS.update(quadrotor=simulate_quadrotor, se3=simulate_se3)
+    commands.MONTECARLO["se3"] = montecarlo_se3
+    commands.DEFAULT_DT.update(quadrotor=5e-3, se3=1e-2)
+    if _options not in commands.OPTION_HOOKS:
+        commands.OPTION_HOOKS.append(_options)
