@@ -1,0 +1,158 @@
+"""End-to-end harness: real processes (virtual-gimbal serving socketcand on loopback, gimbal-ctl serve, the
+gimbal-ctl CLI); the emulator's true state is read from its ``--state-file``.
+
+Timeouts are generous and every wait polls for its condition: the machine is shared and loaded.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from gimbal_ctl.control import so3
+from gimbal_ctl.service.client import ClientError, ControlClient
+
+BIN = Path(sys.executable).parent
+VIRTUAL_GIMBAL = str(BIN / "virtual-gimbal")
+GIMBAL_CTL = str(BIN / "gimbal-ctl")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(predicate, timeout: float = 20.0, what: str = "condition", period: float = 0.02):
+    """Poll ``predicate`` until it returns a truthy value (returned) or fail after ``timeout`` s."""
+    end = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(period)
+
+
+class Stack:
+    """One emulator and one daemon in ``tmp``; ``cli(...)`` runs the real CLI against the daemon."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.port = free_port()
+        self.socket = str(tmp / "control.sock")
+        self.state_file = tmp / "state.json"
+        self.emulator: subprocess.Popen | None = None
+        self.daemon: subprocess.Popen | None = None
+        self.env = {**os.environ, "GIMBAL_CTL_SOCKET": self.socket}
+        for var in ("NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID", "JOURNAL_STREAM", "INVOCATION_ID"):
+            self.env.pop(var, None)
+
+    # ------------------------------------------------------------------ emulator
+    def start_emulator(self, *args: str, initial_rad=(0.0, 0.0, 0.0), watchdog: float = 0.5,
+                       record: str | None = None) -> subprocess.Popen:
+        cmd = [VIRTUAL_GIMBAL, "--interface", "socketcand", "--channel", "vcan0", "--serve", f"127.0.0.1:{self.port}",
+               "--state-file", str(self.state_file), "--watchdog-timeout", str(watchdog), "--log-level", "WARNING",
+               "--initial-euler", *map(str, initial_rad), *args]
+        if record:
+            cmd += ["--record", record]
+        with open(self.tmp / "emulator.err", "ab") as err:
+            self.emulator = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True)
+        line = self.emulator.stdout.readline()  # printed once clients may connect
+        assert "serving socketcand" in line, f"emulator did not start: {line!r}"
+        return self.emulator
+
+    def kill_emulator(self, sig: int = signal.SIGKILL) -> None:
+        self.emulator.send_signal(sig)
+        self.emulator.wait(10)
+
+    def true_state(self) -> dict:
+        for _ in range(50):
+            try:
+                return json.loads(self.state_file.read_text())
+            except (FileNotFoundError, json.JSONDecodeError):
+                time.sleep(0.01)
+        raise AssertionError("no emulator state file")
+
+    def true_error_deg(self, Rd: np.ndarray) -> float:
+        return math.degrees(float(so3.angle(Rd.T @ np.array(self.true_state()["attitude"]))))
+
+    # ------------------------------------------------------------------ daemon
+    def write_config(self, **sections) -> Path:
+        data = {"bus": {"interface": "socketcand", "channel": "vcan0",
+                        "options": {"host": "127.0.0.1", "port": self.port}},
+                "loop": {"rate_hz": 500, "spin_us": 100},
+                "controller": {"kx": 2.0, "bound": 2.0},
+                "timeouts": {"feedback": 0.25, "heartbeat": 1.0, "enable": 2.0, "bus_silence": 1.0},
+                "control": {"socket": self.socket, "group": "root"}}
+        for key, value in sections.items():
+            data.setdefault(key, {}).update(value)
+        path = self.tmp / "gimbal-ctl.yaml"
+        path.write_text(yaml.safe_dump(data))
+        return path
+
+    def start_daemon(self, *extra: str, env: dict | None = None, wait_mode: str | None = "idle", **sections):
+        config = self.write_config(**sections)
+        self.daemon_err = self.tmp / "daemon.err"
+        with open(self.daemon_err, "ab") as err:
+            self.daemon = subprocess.Popen([GIMBAL_CTL, "serve", "--config", str(config), *extra],
+                                           env={**self.env, **(env or {})}, stdout=err, stderr=err)
+        wait_for(lambda: os.path.exists(self.socket) or self.daemon.poll() is not None, 30, "the control socket")
+        assert self.daemon.poll() is None, self.daemon_log()
+        if wait_mode:
+            self.wait_mode(wait_mode)
+        return self.daemon
+
+    def daemon_log(self) -> str:
+        return self.daemon_err.read_text() if self.daemon_err.exists() else ""
+
+    def status(self) -> dict:
+        with ControlClient(self.socket) as client:
+            return client.request({"cmd": "status"})["status"]
+
+    def wait_mode(self, mode: str, timeout: float = 30.0) -> dict:
+        def check():
+            try:
+                s = self.status()
+            except ClientError:
+                return None
+            return s if s["mode"] == mode else None
+        try:
+            return wait_for(check, timeout, f"daemon mode {mode}")
+        except AssertionError:
+            raise AssertionError(f"daemon never reached {mode}; log:\n{self.daemon_log()[-3000:]}") from None
+
+    def cli(self, *args: str, check: bool = True) -> subprocess.CompletedProcess:
+        out = subprocess.run([GIMBAL_CTL, *args], env=self.env, capture_output=True, text=True, timeout=60)
+        if check:
+            assert out.returncode == 0, f"gimbal-ctl {' '.join(args)}: {out.returncode} {out.stderr}"
+        return out
+
+    def close(self) -> None:
+        for proc in (self.daemon, self.emulator):
+            if proc is not None and proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(5)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait(5)
+
+
+@pytest.fixture
+def stack(tmp_path):
+    s = Stack(tmp_path)
+    yield s
+    s.close()

@@ -1,0 +1,68 @@
+"""E2E 1 and 2: hard starts reach a setpoint to < 0.5 deg (the emulator's own state); a trajectory is tracked
+with bounded error after convergence. Real processes: virtual-gimbal (socketcand hub), daemon, CLI."""
+
+import math
+import time
+
+import numpy as np
+import pytest
+from conftest import wait_for
+
+from gimbal_ctl.control import so3
+from gimbal_ctl.control.gimbal import angles_from_rotation, rotation_from_angles
+
+TILTED = np.array([math.sin(math.radians(30)), 0.0, math.cos(math.radians(30))])  # 30 deg from e3
+
+
+def _case(name):
+    """(initial joint angles [rad], target joint angles [deg], daemon config overrides)."""
+    if name == "yaw-180":
+        return (0.0, 0.0, math.pi), (0.0, 0.0, 0.0), {}
+    if name == "pi-about-tilted-axis":
+        target = np.degrees(angles_from_rotation(so3.half_turn(TILTED)))  # R0 = I, Rd = R(n, pi)
+        return (0.0, 0.0, 0.0), tuple(target), {}
+    # near gimbal lock: the emulated roll stops at +-0.8 rad, so the lock region is widened to |cos roll| < 0.85
+    # (|roll| > 31.8 deg); the start at roll 0.65 rad is inside it and the rate map is regularised there
+    return (0.3, 0.65, 0.0), (-20.0, -25.0, 120.0), {"limits": {"min_cos": 0.85}}
+
+
+@pytest.mark.parametrize("name", ["yaw-180", "pi-about-tilted-axis", "near-gimbal-lock"])
+def test_hard_start_reaches_the_setpoint(stack, name):
+    initial, target_deg, overrides = _case(name)
+    stack.start_emulator(initial_rad=initial)
+    stack.start_daemon(**overrides)
+    Rd = rotation_from_angles(np.radians(target_deg))
+    R0 = rotation_from_angles(np.array(initial))
+    if name != "near-gimbal-lock":
+        assert so3.angle(Rd.T @ R0) == pytest.approx(math.pi, abs=1e-9)  # exactly antipodal
+    out = stack.cli("setpoint", "--euler", *map(str, target_deg))
+    assert "setpoint accepted" in out.stdout
+    wait_for(lambda: stack.true_error_deg(Rd) < 0.5, 40, f"{name}: true error < 0.5 deg")
+    status = stack.status()
+    assert status["mode"] == "tracking" and status["error_deg"] < 0.5
+    if name == "near-gimbal-lock":
+        assert "near gimbal lock: |cos roll|" in stack.daemon_log()  # said so ...
+        assert "left the gimbal-lock region" in stack.daemon_log()  # ... and left it safely
+    time.sleep(0.5)
+    assert stack.true_error_deg(Rd) < 0.5  # and it stays there
+
+
+def test_trajectory_is_tracked_with_bounded_error(stack, tmp_path):
+    stack.start_emulator()
+    stack.start_daemon()
+    traj = tmp_path / "traj.yaml"
+    traj.write_text("samples:\n" + "".join(
+        f"  - {{t: {t}, euler_deg: [{20 * math.sin(0.8 * t):.4f}, {10 * math.sin(1.1 * t):.4f}, {30 * t:.4f}]}}\n"
+        for t in np.arange(0.0, 8.01, 0.5)))
+    assert "trajectory accepted" in stack.cli("track", "--file", str(traj)).stdout
+    errors, t0 = [], time.monotonic()
+    while time.monotonic() - t0 < 7.0:
+        s = stack.status()
+        assert s["mode"] == "tracking", s["fault"]
+        if time.monotonic() - t0 > 2.0:  # after convergence
+            errors.append(s["error_deg"])
+        time.sleep(0.05)
+    assert len(errors) > 20
+    assert max(errors) < 2.0, f"tracking error after convergence up to {max(errors):.2f} deg"
+    assert s["reference"]["kind"] == "trajectory"
+    assert s["loop"]["deadline_misses"] < s["loop"]["cycles"] * 0.25  # loose: the test machine is shared
