@@ -87,9 +87,9 @@ def test_stale_socket_is_replaced_and_bad_settings_are_named(tmp_path):
     dead.close()  # a socket file nobody listens on
     srv = ControlServer(str(path), grp.getgrgid(os.getgid()).gr_name, 1024, echo)
     srv.close()
-    with pytest.raises(ControlSocketError, match="control.group: the group 'no-such-group-x' does not exist"):
+    with pytest.raises(ControlSocketError, match=r"control\.group: the group 'no-such-group-x' does not exist"):
         ControlServer(str(path), "no-such-group-x", 1024, echo)
-    with pytest.raises(ControlSocketError, match="directory .* does not exist"):
+    with pytest.raises(ControlSocketError, match=r"directory .* does not exist"):
         ControlServer(str(tmp_path / "missing" / "c.sock"), "root", 1024, echo)
 
 

@@ -1,0 +1,131 @@
+"""E2E 3, 4, 5, 7: kill -9 (the emulated motors stop by their watchdog), SIGTERM (disable frames on the bus, exit
+0 within 1 s), the emulator killed and restarted (fault, then automatic recovery), and sd_notify
+(READY=1, regular WATCHDOG=1, none while faulted)."""
+
+import contextlib
+import os
+import signal
+import socket
+import time
+
+import can
+from conftest import wait_for
+
+import firmware_protocol as fp
+
+
+def cpu_seconds(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def test_kill_9_motors_stop_by_their_watchdog(stack):
+    stack.start_emulator(watchdog=0.1)
+    stack.start_daemon()
+    stack.cli("track", "--rate", "0", "0", "1.0")
+    wait_for(lambda: abs(stack.true_state()["joint_rates"][2]) > 0.8, 20, "yaw spinning")
+    killed_at = time.time()
+    stack.daemon.send_signal(signal.SIGKILL)
+    stack.daemon.wait(5)
+
+    def stopped():
+        s = stack.true_state()
+        done = all(v == "FAULT" for v in s["states"].values()) and max(map(abs, s["joint_rates"])) < 1e-3
+        return s if done else None
+
+    s = wait_for(stopped, 10, "every axis in FAULT with the motor stopped")
+    assert all(f & int(fp.Fault.WATCHDOG) for f in s["faults"].values())
+    # the first state-file sample showing the stop (20 ms apart) comes within the 0.1 s watchdog plus slack
+    assert s["wall_time"] - killed_at < 0.1 + 0.3, f"stopped {s['wall_time'] - killed_at:.3f} s after kill -9"
+
+
+def test_sigterm_disables_every_axis_and_exits_0_within_1s(stack, tmp_path):
+    record = str(tmp_path / "emulator.log")
+    stack.start_emulator(record=record)
+    stack.start_daemon()
+    stack.cli("track", "--rate", "0", "0", "0.5")
+    wait_for(lambda: stack.status()["mode"] == "tracking", 20, "tracking")
+    time.sleep(0.3)
+    t0 = time.monotonic()
+    stack.daemon.send_signal(signal.SIGTERM)
+    code = stack.daemon.wait(5)
+    elapsed = time.monotonic() - t0
+    assert code == 0 and elapsed < 1.0, f"exit {code} after {elapsed:.3f} s"
+    wait_for(lambda: set(stack.true_state()["states"].values()) == {"DISABLED"}, 5, "every axis DISABLED")
+    stack.kill_emulator(signal.SIGTERM)  # flushes the recording
+    host = []
+    for frame in can.LogReader(record):
+        try:
+            msg = fp.decode(frame)
+        except fp.DecodeError:
+            continue
+        if isinstance(msg, (fp.RateCommand, fp.AxisCommand)):
+            host.append(msg)
+    disables = [m for m in host if isinstance(m, fp.AxisCommand) and m.command is fp.Command.DISABLE]
+    assert sorted(m.node for m in disables[-3:]) == [1, 2, 3]
+    last_rate = [m for m in host if isinstance(m, fp.RateCommand)][-1]
+    assert last_rate.rates == (0.0, 0.0, 0.0)  # zero commanded before disabling
+    assert "stopped: zero commanded and every axis disabled" in stack.daemon_log()
+
+
+def test_emulator_killed_and_restarted(stack):
+    stack.start_emulator()
+    stack.start_daemon()
+    stack.cli("setpoint", "--euler", "10", "5", "30")
+    wait_for(lambda: stack.status()["mode"] == "tracking", 20, "tracking")
+    stack.kill_emulator()
+    s = stack.wait_mode("fault", 10)
+    assert s["fault_recovery"] == "automatic" and ("no valid feedback" in s["fault"] or "bus" in s["fault"])
+    out = stack.cli("setpoint", "--euler", "0", "0", "0", check=False)
+    assert out.returncode == 1 and "refused in mode fault" in out.stderr
+    wait_for(lambda: not stack.status()["bus"]["connected"], 10, "the dead transport noticed")
+    cpu0, t0 = cpu_seconds(stack.daemon.pid), time.monotonic()
+    time.sleep(2.0)  # reconnecting with backoff while nothing listens
+    cpu = (cpu_seconds(stack.daemon.pid) - cpu0) / (time.monotonic() - t0)
+    assert cpu < 0.5, f"daemon used {cpu:.0%} of a CPU while the emulator was down"
+    assert stack.daemon.poll() is None
+    stack.start_emulator()
+    s = stack.wait_mode("idle", 30)  # documented: transport faults recover automatically, motors stay disabled
+    assert s["bus"]["connects"] >= 2 and s["faults_total"] >= 1
+    assert set(stack.true_state()["states"].values()) == {"DISABLED"}
+    stack.cli("setpoint", "--euler", "0", "0", "0")
+    wait_for(lambda: stack.status()["mode"] == "tracking", 20, "tracking again")
+
+
+def test_sd_notify_ready_watchdog_and_none_while_faulted(stack, tmp_path):
+    path = str(tmp_path / "notify.sock")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(path)
+    sock.settimeout(0.05)
+
+    def drain(seconds):
+        out, end = [], time.monotonic() + seconds
+        while time.monotonic() < end:
+            with contextlib.suppress(TimeoutError):
+                out.append((time.monotonic(), sock.recv(4096).decode()))
+        return out
+
+    stack.start_emulator()
+    stack.start_daemon(env={"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "200000"}, wait_mode=None)
+    msgs = drain(0)
+    wait_for(lambda: msgs.extend(drain(0.1)) or any(m == "READY=1" for _, m in msgs), 30, "READY=1")
+    assert stack.status()["mode"] == "idle"  # READY=1 only once feedback from every axis is valid
+    pings = [t for t, m in drain(1.5) if m == "WATCHDOG=1"]
+    assert len(pings) >= 6, f"{len(pings)} WATCHDOG=1 in 1.5 s at WATCHDOG_USEC/2 = 0.1 s"
+    assert any(m.startswith("STATUS=mode idle") for _, m in msgs)
+    os.kill(stack.emulator.pid, signal.SIGSTOP)  # feedback stops: fault
+    try:
+        fault_msgs = []
+        wait_for(lambda: fault_msgs.extend(drain(0.05))
+                 or any(m.startswith("STATUS=mode fault") for _, m in fault_msgs), 10, "STATUS=mode fault")
+        during = [m for _, m in drain(1.0)]
+        assert stack.status()["mode"] == "fault"
+        assert "WATCHDOG=1" not in during
+    finally:
+        os.kill(stack.emulator.pid, signal.SIGCONT)
+    stack.wait_mode("idle", 30)
+    assert any(m == "WATCHDOG=1" for _, m in drain(1.0))  # healthy again
+    stack.daemon.send_signal(signal.SIGTERM)
+    assert stack.daemon.wait(5) == 0
+    assert any(m == "STOPPING=1" for _, m in drain(0.2))
