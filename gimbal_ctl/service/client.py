@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import socket
+import time
 from typing import Any
 
 DEFAULT_SOCKET = "/run/gimbal-ctl/control.sock"  # in the unit's RuntimeDirectory=gimbal-ctl
@@ -38,7 +39,7 @@ class ControlClient:
         self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self._sock.settimeout(timeout)
         try:
-            self._sock.connect(path)
+            self._connect(path, time.monotonic() + timeout)
         except (FileNotFoundError, ConnectionRefusedError) as exc:
             self._sock.close()
             raise ClientError(f"the daemon is not running (no listener at {path}: {exc.strerror}); start it with "
@@ -52,6 +53,16 @@ class ControlClient:
             self._sock.close()
             raise ClientError(f"cannot connect to {path}: {exc}", EXIT_UNREACHABLE) from None
         self._file = self._sock.makefile("rb")
+
+    def _connect(self, path: str, deadline: float) -> None:
+        while True:
+            try:
+                self._sock.connect(path)
+                return
+            except BlockingIOError:  # the listen backlog is full (a socket with a timeout does not wait)
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.01)
 
     def request(self, obj: dict[str, Any]) -> dict[str, Any]:
         """Send one request and return the daemon's reply; raises ClientError if it is an error."""

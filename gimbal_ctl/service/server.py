@@ -116,7 +116,7 @@ class ControlServer:
             os.unlink(path)
             raise ControlSocketError(f"control.group: cannot give {path} to gid {self.group_gid}: {exc.strerror} "
                                      f"(the daemon's user must belong to the group)") from exc
-        sock.listen(16)
+        sock.listen(64)
         sock.setblocking(False)
         return sock
 
