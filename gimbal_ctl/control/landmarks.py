@@ -75,7 +75,6 @@ class Landmarks:
             why = f"only {l} landmarks (at least 4 are needed)" if l < 4 else "the landmarks are coplanar"
             raise ValueError(f"Assumption 2 (eq. 76) fails: rank([P; 1]) must be 4, got {rank}: {why}")
         self.P = P
-        self.homogeneous = H  #: ``[P; 1^T]`` (4, l)
         self.right_inverse = np.linalg.pinv(H)  #: ``H^+`` (l, 4)
         self.condition = float(s[0] / s[-1])  #: cond(H): the error of eq. (82) scales with it
 

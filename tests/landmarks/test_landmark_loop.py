@@ -39,7 +39,7 @@ def Me0():
 
 
 @pytest.mark.parametrize("law, atlas", [("saturated", "cayley"), ("saturated", "log"), ("gradient", "cayley"),
-                                        ("second-order", "cayley")])
+                                        ("gradient", "log"), ("second-order", "cayley")])
 def test_global_convergence_from_500_initial_poses(Me0, law, atlas):
     at_pi = so3.angle(Me0[:, :3, :3]) > np.pi - 1e-12
     assert at_pi.sum() == 100
