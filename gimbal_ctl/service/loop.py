@@ -18,6 +18,8 @@ States and transitions::
     fault (automatic) --valid feedback from every axis again--> idle
     fault --enable (feedback valid)--> enabling (ClearFaults, then Enable)
 
+A fault or an e-stop drops the reference: a later enable holds the attitude found then.
+
 Entering fault or stopped commands zero on every axis and disables (or e-stops) it. WATCHDOG=1 is sent every
 ``watchdog_interval`` except in fault. ``stop`` of the loop (SIGTERM): zero, disable every axis, return.
 """
@@ -263,6 +265,7 @@ class ControlLoop:
         self.fault, self.fault_auto = cause, auto
         self.faults_total += 1
         self.rates = np.zeros(3)
+        self.reference = None  # after a fault, enable holds the attitude found then; no old motion resumes
         self._set_mode(Mode.FAULT, cause + ("; recovers automatically" if auto else "; needs `gimbal-ctl enable`"))
 
     def _set_mode(self, mode: Mode, reason: str) -> None:

@@ -1,0 +1,98 @@
+"""E2E 6: every fault type of the emulator, injected on a timeline, produces the documented daemon reaction
+and nothing crashes:
+
+- frame faults (corrupt CRC, wrong DLC, stale counter, frame loss, delay, babble): counted and dropped,
+  tracking continues;
+- burst loss of feedback beyond timeouts.feedback and ``disappear`` (power loss, reboot): fault, zero and
+  disable, automatic recovery to idle once feedback is valid again;
+- motor fault (heartbeat FAULT) and a stuck encoder (stall): fault, zero and disable, stays until enable.
+"""
+
+import time
+
+import yaml
+from conftest import wait_for
+
+FRAME_FAULTS = (8.0, 10.0)
+BURST, MOTOR, STUCK, DISAPPEAR = 12.0, 16.0, 20.0, 25.0
+TIMELINE = [
+    {"type": "corrupt_crc", "start": 8.0, "duration": 2.0, "probability": 0.2, "messages": ["Feedback"]},
+    {"type": "wrong_dlc", "start": 8.0, "duration": 2.0, "probability": 0.1},
+    {"type": "stale_counter", "start": 8.0, "duration": 2.0, "probability": 0.1, "lag": 3},
+    {"type": "frame_loss", "start": 8.0, "duration": 2.0, "probability": 0.2},
+    {"type": "delay", "start": 8.0, "duration": 2.0, "probability": 0.1, "delay": 0.003},
+    {"type": "babble", "start": 8.0, "duration": 2.0, "rate_hz": 300},
+    {"type": "burst_loss", "start": BURST, "duration": 0.6, "messages": ["Feedback"]},
+    {"type": "motor_fault", "start": MOTOR, "nodes": [2], "bit": "overtemperature"},
+    {"type": "stuck_encoder", "start": STUCK, "duration": 2.0, "nodes": [3]},
+    {"type": "disappear", "start": DISAPPEAR, "duration": 1.0},
+]
+
+
+def test_each_fault_type_gets_the_documented_reaction(stack, tmp_path):
+    faults = tmp_path / "faults.yaml"
+    faults.write_text(yaml.safe_dump({"faults": TIMELINE}))
+    stack.start_emulator("--faults", str(faults), "--seed", "3")
+    stack.start_daemon()
+
+    def at(t):
+        wait_for(lambda: stack.true_state()["time"] >= t, t + 30, f"emulator time {t}")
+
+    def tracking():
+        s = stack.status()
+        assert s["mode"] == "tracking", f"expected tracking, got {s['mode']}: {s['fault']}"
+        return s
+
+    stack.cli("setpoint", "--euler", "10", "5", "20")
+    wait_for(lambda: stack.status()["mode"] == "tracking", 20, "tracking")
+    at(FRAME_FAULTS[0] - 1.0)
+    before = tracking()["bus"]
+    modes = set()
+    while stack.true_state()["time"] < FRAME_FAULTS[1] + 0.5:  # frame faults: counted, dropped, still tracking
+        modes.add(stack.status()["mode"])
+        time.sleep(0.02)
+    after = tracking()["bus"]
+    assert modes == {"tracking"}, modes
+    assert after["malformed"].get("CRC", 0) > before["malformed"].get("CRC", 0)
+    assert after["malformed"].get("LENGTH", 0) > before["malformed"].get("LENGTH", 0)
+    assert after["stale"] + after["repeated"] > before["stale"] + before["repeated"]
+    assert after["foreign"] > before["foreign"] + 100
+
+    at(BURST - 1.0)
+    tracking()
+    s = stack.wait_mode("fault", 10)  # burst loss of feedback beyond timeouts.feedback
+    assert "no valid feedback" in s["fault"] and s["fault_recovery"] == "automatic"
+    assert s["motor_rates"] == [0.0, 0.0, 0.0]
+    stack.wait_mode("idle", 10)
+    assert set(stack.true_state()["states"].values()) == {"DISABLED"}
+    stack.cli("setpoint", "--euler", "-10", "0", "40")
+    wait_for(lambda: stack.status()["mode"] == "tracking", 10, "tracking again")
+
+    at(MOTOR - 1.0)
+    tracking()
+    s = stack.wait_mode("fault", 10)
+    assert "roll (node 2) reports FAULT (OVERTEMPERATURE)" in s["fault"] and s["fault_recovery"] == "enable"
+    at(MOTOR + 1.0)
+    assert stack.status()["mode"] == "fault"  # latched: feedback is fine, but only enable recovers
+    assert set(stack.true_state()["states"].values()) <= {"DISABLED", "FAULT"}
+    stack.cli("enable")  # ClearFaults (the cause is gone), Enable
+    wait_for(lambda: stack.status()["mode"] == "tracking", 10, "tracking after enable")
+    stack.cli("track", "--rate", "0", "0", "0.5")  # the yaw must move for a stall to show
+
+    at(STUCK - 1.0)
+    tracking()
+    s = stack.wait_mode("fault", 10)
+    assert "yaw (node 3) stalled" in s["fault"] and s["fault_recovery"] == "enable"
+    at(STUCK + 2.5)
+    assert stack.status()["mode"] == "fault"
+    stack.cli("enable")
+    wait_for(lambda: stack.status()["mode"] == "tracking", 10, "tracking after the stall")
+
+    at(DISAPPEAR - 1.0)
+    tracking()
+    s = stack.wait_mode("fault", 10)
+    assert s["fault_recovery"] == "automatic"
+    stack.wait_mode("idle", 15)  # rebooted nodes: feedback valid again, motors disabled
+    s = stack.status()
+    assert s["faults_total"] == 4 and stack.daemon.poll() is None
+    assert "Traceback" not in stack.daemon_log()
