@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import so3
+from .batched import dot, matvec
 
 IDENTITY = np.eye(4)
 
@@ -38,7 +39,31 @@ def translation_part(M: np.ndarray) -> np.ndarray:
 def inverse(M: np.ndarray) -> np.ndarray:
     """``M^-1 = [[R^T, -R^T p], [0, 1]]`` (eq. 78)."""
     Rt = np.swapaxes(M[..., :3, :3], -1, -2)
-    return compose(Rt, -np.einsum("...ij,...j->...i", Rt, M[..., :3, 3]))
+    return compose(Rt, -matvec(Rt, M[..., :3, 3]))
+
+
+def hat(xi: np.ndarray) -> np.ndarray:
+    """The twist matrix ``[[S(w), v], [0, 0]]`` of ``xi = [w, v]`` (shape (..., 6) -> (..., 4, 4))."""
+    xi = np.asarray(xi, dtype=float)
+    out = np.zeros(xi.shape[:-1] + (4, 4))
+    out[..., :3, :3] = so3.hat(xi[..., :3])
+    out[..., :3, 3] = xi[..., 3:]
+    return out
+
+
+def vee(T: np.ndarray) -> np.ndarray:
+    """``[w, v]`` of a twist matrix (the skew part of its rotation block)."""
+    return np.concatenate((so3.vee(T[..., :3, :3]), T[..., :3, 3]), axis=-1)
+
+
+def _left_jacobian_coefficients(th2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(1 - cos t)/t^2`` and ``(t - sin t)/t^3`` (series below 1e-4 rad)."""
+    th = np.sqrt(th2)
+    small = th < 1e-4
+    safe = np.where(small, 1.0, th)
+    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    c = np.where(small, 1.0 / 6.0 - th2 / 120.0, (safe - np.sin(safe)) / safe**3)
+    return b, c
 
 
 def exp(xi: np.ndarray) -> np.ndarray:
@@ -48,16 +73,19 @@ def exp(xi: np.ndarray) -> np.ndarray:
     """
     xi = np.asarray(xi, dtype=float)
     w, v = xi[..., :3], xi[..., 3:]
-    th2 = np.einsum("...i,...i->...", w, w)
-    th = np.sqrt(th2)
-    small = th < 1e-4
-    safe = np.where(small, 1.0, th)
-    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
-    c = np.where(small, 1.0 / 6.0 - th2 / 120.0, (safe - np.sin(safe)) / safe**3)
+    b, c = _left_jacobian_coefficients(dot(w, w))
     K = so3.hat(w)
-    K2 = K @ K
-    J = so3.IDENTITY + b[..., None, None] * K + c[..., None, None] * K2
-    return compose(so3.exp(w), np.einsum("...ij,...j->...i", J, v))
+    J = so3.IDENTITY + b[..., None, None] * K + c[..., None, None] * (K @ K)
+    return compose(so3.exp(w), matvec(J, v))
+
+
+def log(M: np.ndarray) -> np.ndarray:
+    """The twist ``xi = [w, v]`` with ``exp(xi) = M``: ``w = log(R)``, ``v = J(w)^-1 p`` (angle of R < pi)."""
+    w = so3.log(M[..., :3, :3])
+    b, c = _left_jacobian_coefficients(dot(w, w))
+    K = so3.hat(w)
+    J = so3.IDENTITY + b[..., None, None] * K + c[..., None, None] * (K @ K)
+    return np.concatenate((w, np.linalg.solve(J, M[..., :3, 3:])[..., 0]), axis=-1)
 
 
 def tangent_map(M: np.ndarray) -> np.ndarray:

@@ -22,6 +22,12 @@ def hat(w: np.ndarray | float) -> np.ndarray:
     return out
 
 
+def vee(M: np.ndarray) -> np.ndarray:
+    """S2D^-1: the scalar of the skew part of M, ``(M21 - M12) / 2``, shape (...,)."""
+    M = np.asarray(M, dtype=float)
+    return 0.5 * (M[..., 1, 0] - M[..., 0, 1])
+
+
 def rotation(alpha: np.ndarray | float) -> np.ndarray:
     """R2(alpha) of eq. (46)."""
     a = np.asarray(alpha, dtype=float)
@@ -38,9 +44,12 @@ def exp(w: np.ndarray | float) -> np.ndarray:
 
 
 def angle(R: np.ndarray) -> np.ndarray:
-    """The angle of R in (-pi, pi], ``atan2(R21, R11)``."""
+    """The angle of R in (-pi, pi], ``atan2(R21, R11)``: the logarithm, ``exp(angle(R)) = R``."""
     R = np.asarray(R, dtype=float)
     return np.arctan2(R[..., 1, 0], R[..., 0, 0])
+
+
+log = angle
 
 
 def tangent_map(R: np.ndarray) -> np.ndarray:

@@ -46,14 +46,20 @@ def test_hat_vee():
     np.testing.assert_allclose(so3.vee(so3.hat(v)), v)
 
 
-def test_so2_and_se3_exp():
+def test_so2_exp_log_hat_vee():
     a = np.linspace(-3, 3, 7)
     np.testing.assert_allclose(so2.exp(a), np.array([expm(so2.hat(x)) for x in a]), atol=1e-14)
+    np.testing.assert_allclose(so2.log(so2.exp(a)), a, atol=1e-14)
+    np.testing.assert_allclose(so2.vee(so2.hat(a)), a)
+
+
+def test_se3_exp_log_hat_vee():
     rng = np.random.default_rng(3)
     xi = rng.normal(size=(20, 6))
-    twist = np.zeros((20, 4, 4))
-    twist[:, :3, :3] = so3.hat(xi[:, :3])
-    twist[:, :3, 3] = xi[:, 3:]
-    np.testing.assert_allclose(se3.exp(xi), np.array([expm(t) for t in twist]), atol=1e-12)
+    xi[:, :3] *= (rng.uniform(0, 3.0, 20) / np.linalg.norm(xi[:, :3], axis=1))[:, None]
+    xi[0, :3] = 1e-9
+    np.testing.assert_allclose(se3.vee(se3.hat(xi)), xi)
     M = se3.exp(xi)
+    np.testing.assert_allclose(M, np.array([expm(t) for t in se3.hat(xi)]), atol=1e-12)
+    np.testing.assert_allclose(se3.log(M), xi, atol=1e-10)
     np.testing.assert_allclose(se3.inverse(M) @ M, np.broadcast_to(np.eye(4), M.shape), atol=1e-13)
