@@ -5,6 +5,9 @@ the yaw error ``Rz`` of eqs. (58)-(60) is built from the heading reference rd(t)
 the hybrid controller on the SO(2) atlas (47)-(49) gives ``w_bar`` (first-order laws; for the second-order law
 ``w_bar`` is the controller state xi, integrated from its output ``u = xi_dot``); eq. (66) (corrected, E3)
 turns ``w_bar`` into w3; the plant integrates (T, [w1, w2, w3]). Jumps of q follow the SO(2) jump rule on Rz.
+Hold compensation (default on): w3 is held over the step while rd and R move, so (66) is evaluated at the
+mid-step reference and the attitude predicted with the held rates; the step's mean w_bar then equals the
+commanded one to O(dt^2) (without it, O(dt): a heading lag of about 0.1 deg at 5 ms on the figure-eight).
 
 The plant is injected (any object with ``step(state, thrust, w_b, dt)`` and a state with fields p, v, R, such as
 ``virtual_gimbal.plants.quadrotor.Quadrotor``) so that this layer does not import the emulator.
@@ -98,13 +101,14 @@ class QuadrotorLoop(HybridSystem):
     """Plant of eq. (50) + ``position`` loop + hybrid yaw ``controller`` (on ``AngleAtlas``) tracking ``reference``."""
 
     def __init__(self, plant: Plant, controller: HybridController, position: PositionController,
-                 reference: Any) -> None:
+                 reference: Any, hold_compensation: bool = True) -> None:
         if controller.atlas.dim != 1:
             raise ValueError("the quadrotor yaw is a system on SO(2): use a controller on the SO(2) atlas")
         self.plant = plant
         self.controller = controller
         self.position = position
         self.reference = reference
+        self.hold_compensation = hold_compensation
 
     def initial_state(self, plant_state: Any, xi0: np.ndarray | None = None) -> LoopState:
         """q(0) = 0 (the jump rule picks the best chart at t = 0); xi(0) = 0 unless given."""
@@ -131,9 +135,11 @@ class QuadrotorLoop(HybridSystem):
         cmd = self.position(x.p, x.v, x.R, ref.p, ref.v, ref.a, ref.j)
         u = self.controller.feedback(cache.Rz, s.q, cache.beta, s.xi)
         w_bar = u[..., 0] if s.xi is None else s.xi[..., 0]
-        w3 = yaw_rate(x.R, cmd.w12, ref.rd, ref.rd_dot, w_bar)
         w_b = cmd.w12.copy()
-        w_b[..., 2] = w3
+        w_b[..., 2] = yaw_rate(x.R, cmd.w12, ref.rd, ref.rd_dot, w_bar)
+        if self.hold_compensation:  # (66) at mid-step: the held w3 then gives the commanded w_bar on average
+            mid = self.reference(t + 0.5 * dt)
+            w_b[..., 2] = yaw_rate(x.R @ so3.exp(0.5 * dt * w_b), cmd.w12, mid.rd, mid.rd_dot, w_bar)
         dp = x.p - ref.p
         outputs = {"q": s.q, "error_deg": np.degrees(np.abs(so2.angle(cache.Rz))),
                    "input_norm": np.abs(u[..., 0]), "potential": synergy.current(cache.W, s.q),

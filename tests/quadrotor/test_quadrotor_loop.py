@@ -17,10 +17,10 @@ E3 = np.array([0.0, 0.0, 1.0])
 
 
 def _run(law, reference, headings_deg, offset=(0.0, 0.0, 0.0), duration=15.0, dt=5e-3, position=None,
-         plant=None, offsets=None):
+         plant=None, offsets=None, hold_compensation=True):
     plant = plant or Quadrotor()
     position = position or PositionController(mass=plant.mass, gravity=plant.gravity)
-    loop = Q.QuadrotorLoop(plant, make_controller("so2", law), position, reference)
+    loop = Q.QuadrotorLoop(plant, make_controller("so2", law), position, reference, hold_compensation)
     offsets = offsets or [offset] * len(headings_deg)
     poses = [Q.initial_pose(reference, h, o) for h, o in zip(headings_deg, offsets, strict=True)]
     x0 = QuadrotorState(*(np.stack(a) for a in zip(*poses, strict=True)))
@@ -84,24 +84,27 @@ def test_heading_converges_from_180_deg_in_hover_with_each_law(law):
     assert np.abs(Rz @ np.swapaxes(Rz, -1, -2) - np.eye(2)).max() < 1e-12
 
 
-def _yaw_rate_residual(dt):
+def _yaw_rate_residual(dt, hold_compensation):
     """max over the run of |d alpha/dt (forward difference of the recorded Rz) - w_bar|."""
-    _, _, a = _run("saturated", Q.FigureEight(), [180.0], offset=(1.0, -1.0, 0.5), duration=3.0, dt=dt)
+    _, _, a = _run("saturated", Q.FigureEight(), [180.0], offset=(1.0, -1.0, 0.5), duration=1.5, dt=dt,
+                   hold_compensation=hold_compensation)
     Rz, w_bar = a["Rz"][:, 0], a["w_bar"][:, 0]
     d_alpha = so2.angle(np.swapaxes(Rz[:-1], -1, -2) @ Rz[1:]) / dt
     return np.abs(d_alpha - w_bar[:-1]).max(), np.abs(w_bar).max(), Rz
 
 
-def test_rz_stays_in_so2_and_obeys_eq63_along_the_closed_loop():
-    """Figure-eight from a 180 deg heading error and a 1.5 m offset (the vehicle tilts, rd turns). With the
-    inputs held over each step, ``Rz(t+dt) = Rz(t) R2(dt w_bar) + O(dt^2)``: the residual is O(dt)."""
-    r1, w_max, Rz = _yaw_rate_residual(2e-3)
-    r2, _, _ = _yaw_rate_residual(1e-3)
+@pytest.mark.parametrize("hold_compensation, order", [(False, 1), (True, 2)], ids=["plain-hold", "compensated"])
+def test_rz_stays_in_so2_and_obeys_eq63_along_the_closed_loop(hold_compensation, order):
+    """Figure-eight from a 180 deg heading error and a 1.5 m offset (the vehicle tilts, rd turns), 1.5 s.
+    With w3 held over each step, ``Rz(t+dt) = Rz(t) R2(dt w_bar) + O(dt^2)`` per step, so the residual of
+    alpha_dot against the commanded w_bar is O(dt); with the mid-step evaluation of (66) it is O(dt^2)."""
+    r1, w_max, Rz = _yaw_rate_residual(2e-3, hold_compensation)
+    r2, _, _ = _yaw_rate_residual(1e-3, hold_compensation)
     print(f"residual |alpha_dot - w_bar|: {r1:.2e} (dt 2 ms), {r2:.2e} (dt 1 ms); max |w_bar| {w_max:.2f}")
     assert np.abs(Rz @ np.swapaxes(Rz, -1, -2) - np.eye(2)).max() < 1e-12
     assert np.abs(np.linalg.det(Rz) - 1.0).max() < 1e-12
     assert r2 < 0.01 * w_max
-    assert 1.7 < r1 / r2 < 2.3  # first order in dt: the continuous-time residual is zero
+    assert 0.85 * 2**order < r1 / r2 < 1.15 * 2**order
 
 
 class _NoHeadingRate(Q.FigureEight):
@@ -120,7 +123,7 @@ def test_figure_eight_tracking_is_bounded_and_convergent_and_rd_dot_matters():
     assert e.max() <= e[0] + 0.05  # bounded by the initial error (overshoot < 5 cm)
     assert e[-n_last:].max() < 0.01  # converged to the ZOH residual
     heading = a["error_deg"][:, 0]
-    assert heading[-n_last:].max() < 0.3  # heading lag of the 5 ms hold: |rd_dot| dt = 0.17 deg
+    assert heading[-n_last:].max() < 0.001  # the hold-compensated loop tracks the turning heading
     _, _, b = _run("saturated", _NoHeadingRate(), [180.0], offset=(1.0, -1.0, 0.5), duration=20.0)
     assert b["error_deg"][-n_last:, 0].max() > 10 * heading[-n_last:].max()
 
