@@ -139,7 +139,8 @@ class QuadrotorLoop(HybridSystem):
         w_b[..., 2] = yaw_rate(x.R, cmd.w12, ref.rd, ref.rd_dot, w_bar)
         if self.hold_compensation:  # (66) at mid-step: the held w3 then gives the commanded w_bar on average
             mid = self.reference(t + 0.5 * dt)
-            w_b[..., 2] = yaw_rate(x.R @ so3.exp(0.5 * dt * w_b), cmd.w12, mid.rd, mid.rd_dot, w_bar)
+            R_mid = x.R + x.R @ so3.hat(0.5 * dt * w_b)  # R exp(dt/2 S(w_b)) to O(dt^2), enough here
+            w_b[..., 2] = yaw_rate(R_mid, cmd.w12, mid.rd, mid.rd_dot, w_bar)
         dp = x.p - ref.p
         outputs = {"q": s.q, "error_deg": np.degrees(np.abs(so2.angle(cache.Rz))),
                    "input_norm": np.abs(u[..., 0]), "potential": synergy.current(cache.W, s.q),
