@@ -13,8 +13,10 @@ With ``--serve HOST:PORT`` (port 0 = any free port) the emulator hosts a socketc
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import math
+import os
 import signal
 import sys
 import threading
@@ -26,7 +28,7 @@ import firmware_protocol as fp
 from virtual_gimbal.emulator import EmulatorConfig, GimbalEmulator
 from virtual_gimbal.faults import FaultConfigError, load_fault_file, parse_fault_flag
 from virtual_gimbal.hub import SocketcandHub
-from virtual_gimbal.runner import MAX_BACKLOG, EmulatorRunner
+from virtual_gimbal.runner import MAX_BACKLOG, EmulatorRunner, lock_memory
 
 log = logging.getLogger("virtual_gimbal")
 
@@ -68,6 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tau", type=float, default=0.01, help="motor velocity time constant, s")
     p.add_argument("--noise-std", type=float, default=0.0, help="encoder noise, rad")
     p.add_argument("--watchdog-timeout", type=float, default=0.1, help="boot default, s (0 = off)")
+    p.add_argument("--spin-us", type=float, default=200.0,
+                   help="busy-wait this long before each deadline (default 200; 0 = sleep only)")
+    p.add_argument("--realtime-priority", type=int, metavar="N",
+                   help="run under SCHED_FIFO priority N (needs CAP_SYS_NICE); forces --spin-us 0")
+    p.add_argument("--no-lock-memory", dest="lock_memory", action="store_false",
+                   help="do not mlockall() (by default memory is locked so page reclaim cannot stall the timers)")
     p.add_argument("--duration", type=float, default=math.inf, help="exit after this many seconds")
     p.add_argument("--log-level", default="INFO")
     return p
@@ -102,6 +110,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"virtual-gimbal: error: {exc}", file=sys.stderr)
         return 2
     sys.setswitchinterval(1e-4)  # let the scheduler thread take the GIL promptly (default 5 ms)
+    spin = args.spin_us * 1e-6
+    if args.lock_memory:
+        lock_memory()
+    if args.realtime_priority is not None:
+        try:  # threads started below inherit the policy
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.realtime_priority))
+            spin = 0.0  # never busy-wait at real-time priority
+        except (OSError, AttributeError) as exc:
+            log.warning("cannot use SCHED_FIFO priority %d: %s", args.realtime_priority, exc)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -109,7 +126,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     emulator = GimbalEmulator(config, faults, args.seed, max_backlog=MAX_BACKLOG,
                               on_event=lambda t, text: log.info("t=%.4f %s", t, text))
     runner = EmulatorRunner(bus, emulator, state_file=args.state_file, state_period=args.state_period,
-                            record=args.record)
+                            record=args.record, spin=spin)
+    gc.freeze()  # startup objects (cantools database, numpy) leave the collector: no long gen-2 pauses
     runner.start()
     if hub is not None:
         print(f"virtual-gimbal: serving socketcand {args.channel} on {hub.address[0]}:{hub.address[1]}", flush=True)
@@ -119,9 +137,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     log.info("stopping")
     runner.stop()
     stats = emulator.stats
-    log.info("rx %d (ignored %d, malformed %s, lost %d), tx %d (lost %d), overruns %d, send errors %d",
-             stats.rx_frames, stats.rx_ignored, dict(stats.rx_malformed), stats.rx_lost, stats.tx_frames,
-             stats.tx_lost, sum(a.overruns for a in emulator.axes.values()), runner.send_errors)
+    log.info("rx %d (ignored %d, malformed %s, lost %d), tx %d (lost %d), send errors %d", stats.rx_frames,
+             stats.rx_ignored, dict(stats.rx_malformed), stats.rx_lost, stats.tx_frames, stats.tx_lost,
+             runner.send_errors)
+    log.info("schedule: %s", runner.timing_summary())
     if hub is not None:
         hub.close()
     else:

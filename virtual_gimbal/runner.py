@@ -33,6 +33,16 @@ MAX_BACKLOG = 0.05  # s: real-time catch-up limit for cyclic frames
 _PR_SET_TIMERSLACK = 29
 
 
+def lock_memory() -> bool:
+    """mlockall(MCL_CURRENT | MCL_FUTURE): page reclaim (e.g. DAMON pageout on this VM) otherwise evicts
+    code pages and stalls the timers for up to 100 ms. Returns False (and logs) if not permitted."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.mlockall(3) != 0:
+        log.warning("mlockall failed: %s; timing may suffer from page reclaim", os.strerror(ctypes.get_errno()))
+        return False
+    return True
+
+
 def _tight_timer_slack() -> None:
     """Ask Linux for 1 us timer slack on this thread (default 50 us), so sleeps wake on time."""
     with contextlib.suppress(OSError, AttributeError):
@@ -103,6 +113,19 @@ class EmulatorRunner:
         with self._lock:
             self.emulator.advance(self.now)  # frames due are not lost: the scheduler sends them next
             yield self.emulator
+
+    def timing_summary(self) -> str:
+        """Schedule adherence of the cyclic frames: lateness percentiles, share sent within 1 ms of their
+        deadline (frames skipped after a stall count as late) and the skipped count."""
+        late = sorted(self.lateness)
+        skipped = sum(a.overruns for a in self.emulator.axes.values())
+        if not late:
+            return f"no cyclic frames sent, {skipped} skipped"
+        pick = lambda q: late[min(len(late) - 1, int(q * len(late)))] * 1e6  # noqa: E731
+        on_time = sum(1 for x in late if x <= 1e-3) / (len(late) + skipped)
+        return (f"{len(late)} frames, lateness median {pick(0.5):.0f} us, p99 {pick(0.99):.0f} us, p99.9 "
+                f"{pick(0.999):.0f} us, max {late[-1] * 1e6:.0f} us; {100 * on_time:.3f} % within 1 ms; "
+                f"{skipped} skipped")
 
     def snapshot(self) -> dict:
         """The emulator's true state now (see GimbalEmulator.snapshot), plus ``wall_time``."""
@@ -191,11 +214,13 @@ def start_emulator(
     config: EmulatorConfig | None = None,
     faults: Sequence[FaultSpec] = (),
     seed: int = 0,
+    max_backlog: float = MAX_BACKLOG,
     **runner_options: object,
 ) -> EmulatorRunner:
     """Build an emulator and start it in real time on ``bus`` (in-process, e.g. a python-can ``virtual``
-    bus or a hub's :meth:`~virtual_gimbal.hub.SocketcandHub.bus`). State changes go to the
-    ``virtual_gimbal`` logger. Call ``stop()`` (or use ``with``) when done; the bus stays open."""
+    bus or a hub's :meth:`~virtual_gimbal.hub.SocketcandHub.bus`). Cyclic frames more than ``max_backlog``
+    s late are skipped. State changes go to the ``virtual_gimbal`` logger. Call ``stop()`` (or use
+    ``with``) when done; the bus stays open."""
     emulator = GimbalEmulator(config, faults, seed, on_event=lambda t, text: log.info("t=%.4f %s", t, text),
-                              max_backlog=MAX_BACKLOG)
+                              max_backlog=max_backlog)
     return EmulatorRunner(bus, emulator, **runner_options).start()  # type: ignore[arg-type]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import subprocess
 import sys
@@ -72,16 +73,26 @@ def test_enable_command_and_watchdog_in_real_time(buses: tuple[can.BusABC, can.B
 
 
 def test_feedback_rate_in_real_time_within_1_percent(buses: tuple[can.BusABC, can.BusABC]) -> None:
-    """The real-time scheduler over a 2 s window (the 10 s check runs on the deterministic clock)."""
+    """The real-time scheduler over a 2 s window (the 10 s check runs on the deterministic clock).
+
+    Robust to load: frame k should be sent at ``t0 + k / rate``; a scheduler on absolute deadlines has
+    frames close to that line at the start and at the end of the window, whatever stalls happen in
+    between, while a drifting one (sleeping a period after the work) moves away from it. The lower envelope
+    of ``send_time - k / rate`` (10th percentile) in the first and last quarter must agree within 1 % of
+    the time between them."""
     emulator_bus, client = buses
-    with start_emulator(emulator_bus, EmulatorConfig.default(feedback_hz=500.0, boot_time=0.05)):
+    with start_emulator(emulator_bus, EmulatorConfig.default(feedback_hz=500.0, boot_time=0.05), max_backlog=1.0):
         time.sleep(0.1)
         frames = _collect(client, 2.0)
     for node in (1, 2, 3):
-        stamps = [t for t, _ in _decode_all(frames, fp.Feedback, node)]
-        rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
-        assert rate == pytest.approx(500.0, rel=0.01)
-        assert len(stamps) >= 990  # 2 s window (plus what queued before it)
+        feedback = _decode_all(frames, fp.Feedback, node)
+        k = np.cumsum([0] + [(b.counter - a.counter) % 256 for (_, a), (_, b) in itertools.pairwise(feedback)])
+        offset = np.array([t for t, _ in feedback]) - k / 500.0
+        quarter = len(offset) // 4
+        drift = np.percentile(offset[-quarter:], 10) - np.percentile(offset[:quarter], 10)
+        between = (np.mean(k[-quarter:]) - np.mean(k[:quarter])) / 500.0  # s between the quarters' centres
+        assert k[-1] - k[0] > 950 and abs(drift) / between < 0.01
+        assert np.all(np.diff(k) == 1)  # nothing skipped or lost
 
 
 def test_state_file_is_written_atomically(buses: tuple[can.BusABC, can.BusABC], tmp_path: Path) -> None:
