@@ -90,6 +90,10 @@ class HubBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._hub.broadcast(msg, origin=None)
 
+    def deliver(self, msg: can.Message) -> None:
+        """A frame from a client, for ``recv`` (called by the hub)."""
+        self._rx.put(msg)
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         try:
             return self._rx.get(timeout=timeout), False
@@ -272,7 +276,7 @@ class SocketcandHub:
             frame.timestamp = time.time()
             frame.channel = self.channel
             self.stats["frames_from_clients"] += 1
-            self._bus._rx.put(frame)
+            self._bus.deliver(frame)
             self.broadcast(frame, origin=client)
         elif word == "echo":
             self._control(client, "< echo >")

@@ -111,7 +111,7 @@ class EmulatorRunner:
     def locked(self) -> Iterator[GimbalEmulator]:
         """Exclusive access to the emulator (stepped to now) for inspection or setup."""
         with self._lock:
-            self.emulator.advance(self.now)  # frames due are not lost: the scheduler sends them next
+            self._send(self.emulator.advance(self.now))
             yield self.emulator
 
     def timing_summary(self) -> str:

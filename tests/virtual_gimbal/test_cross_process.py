@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import pty
 import random
 import re
+import select
 import signal
 import subprocess
 import sys
@@ -137,3 +140,26 @@ def test_cli_reports_fault_file_errors_with_file_and_key(tmp_path: Path) -> None
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
     assert f"{path}: faults[0].probability: must be in [0, 1]" in result.stderr
+
+
+def test_cantools_monitor_decodes_the_hub_traffic(emulator: Emulator) -> None:
+    """``cantools monitor`` (a curses UI, so run in a pseudo-terminal) decodes the live frames with the DBC."""
+    pid, fd = pty.fork()
+    if pid == 0:  # child: exec never returns
+        os.environ["TERM"] = "xterm"
+        os.execv(str(Path(sys.executable).with_name("cantools")),
+                 ["cantools", "monitor", str(fp.DBC_PATH), "-i", "socketcand", "-c", "vcan0",
+                  "--bus-kwargs", f"host={emulator.host}", f"port={emulator.port}"])
+    screen, end = b"", time.monotonic() + 20
+    try:
+        while time.monotonic() < end and b"Feedback_2" not in screen:
+            if select.select([fd], [], [], 0.2)[0]:
+                try:
+                    screen += os.read(fd, 65536)
+                except OSError:
+                    break
+    finally:
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        os.close(fd)
+    assert b"Feedback_2" in screen and b"Angle" in screen

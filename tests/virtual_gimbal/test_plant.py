@@ -7,8 +7,11 @@ import random
 
 import numpy as np
 import pytest
+from vg_harness import Harness, decoded
 
+import firmware_protocol as fp
 from gimbal_ctl.control.gimbal import rotation_from_angles
+from virtual_gimbal.emulator import EmulatorConfig
 from virtual_gimbal.plants.gimbal import Joint, JointConfig, attitude
 
 
@@ -65,3 +68,13 @@ def test_invalid_joint_config_is_rejected() -> None:
         JointConfig(tau=0.0)
     with pytest.raises(ValueError):
         JointConfig(stops=(1.0, -1.0))
+
+
+def test_emulator_noise_is_reproducible_with_a_seed() -> None:
+    runs = []
+    for seed in (4, 4, 5):
+        h = Harness(EmulatorConfig.default(noise_std=1e-3), seed=seed)
+        h.run(0.3)
+        runs.append([fb.angle for _, fb in decoded(h.out, fp.Feedback, 1)])
+    assert runs[0] == runs[1] != runs[2]
+    assert 5e-4 < float(np.std(runs[0])) < 2e-3
