@@ -27,7 +27,9 @@ controller:               # the synergistic hybrid tracker (gimbal_ctl.control)
   # bound: 1.0            # saturation bound b of the saturated law
 
 limits:
-  motor_rate: 6.0         # |joint rate| cap per axis (<= 16.38, the wire range)
+  motor_rate: 6.0         # |joint rate| cap per axis (<= 16.38, the wire range); sent to the axes at enable,
+  motor_accel: 200.0      # with this acceleration limit (rad/s^2) and
+  device_watchdog: 0.1    # the axes' own watchdog: no valid command for this long and they stop and latch
   joint_range:            # [low, high] of lambda_i, null = continuous; motion beyond is not commanded
     pitch: [-1.5, 1.5]
     roll: [-0.7, 0.7]

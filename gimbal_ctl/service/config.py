@@ -79,12 +79,16 @@ class ControllerConfig:
 
 @dataclass(frozen=True)
 class LimitsConfig:
-    """``motor_rate``: |lambda_dot_i| cap (rad/s); ``joint_range``: per-axis (low, high) of lambda_i (rad),
+    """``motor_rate``: |lambda_dot_i| cap (rad/s), also sent to each axis with ``motor_accel`` (rad/s^2) and
+    ``device_watchdog`` (s: an axis stops by itself when commands stop for this long) at every enable;
+    ``joint_range``: per-axis (low, high) of lambda_i (rad),
     motion past it is refused; ``min_cos``: the gimbal-lock threshold on |cos phi| (regularised below);
     ``stall_rate``/``stall_time``: an axis commanded above stall_rate whose encoder does not change for
     stall_time is a stuck encoder or a blocked joint (fault)."""
 
     motor_rate: float = 6.0
+    motor_accel: float = 200.0
+    device_watchdog: float = 0.1
     joint_range: tuple[tuple[float, float] | None, ...] = ((-1.5, 1.5), (-0.7, 0.7), None)
     min_cos: float = DEFAULT_MIN_COS
     stall_rate: float = 0.05
@@ -235,7 +239,8 @@ def _controller(r: _Reader) -> ControllerConfig:
 
 
 def _limits(r: _Reader) -> LimitsConfig:
-    r.check_keys(("motor_rate", "joint_range", "min_cos", "stall_rate", "stall_time"))
+    r.check_keys(("motor_rate", "motor_accel", "device_watchdog", "joint_range", "min_cos", "stall_rate",
+                  "stall_time"))
     d = LimitsConfig()
     ranges_raw = r.data.get("joint_range", {n: None if v is None else list(v) for n, v in zip(AXES, d.joint_range,
                                                                                              strict=True)})
@@ -251,6 +256,8 @@ def _limits(r: _Reader) -> LimitsConfig:
             jr.fail(jr.prefix + name, "[low, high] in rad with low < high, or null (unlimited)", value)
         ranges.append(None if value is None else (float(value[0]), float(value[1])))
     return LimitsConfig(motor_rate=r.number("motor_rate", d.motor_rate, 0.0, 16.38, low_open=True),  # type: ignore[arg-type]
+                        motor_accel=r.number("motor_accel", d.motor_accel, 0.0, 6553.5, low_open=True),  # type: ignore[arg-type]
+                        device_watchdog=r.number("device_watchdog", d.device_watchdog, 0.001, 65.5),  # type: ignore[arg-type]
                         joint_range=tuple(ranges), min_cos=r.number("min_cos", d.min_cos, 0.0, 1.0, low_open=True),  # type: ignore[arg-type]
                         stall_rate=r.number("stall_rate", d.stall_rate, 0.0, low_open=True),  # type: ignore[arg-type]
                         stall_time=r.number("stall_time", d.stall_time, 0.0, low_open=True))  # type: ignore[arg-type]

@@ -10,6 +10,7 @@ States and transitions::
 
     starting --every axis has valid feedback and heartbeat--> idle          (READY=1 sent once)
     idle     --enable | setpoint | track--> enabling --every axis ENABLED--> tracking
+             (enabling first sends SetMotionLimits: limits.motor_rate, motor_accel, device_watchdog)
     enabling --not ENABLED within timeouts.enable--> fault (needs enable)
     enabling/tracking --disable--> idle
     any      --stop (e-stop)--> stopped --enable--> enabling
@@ -102,6 +103,7 @@ class ControlLoop:
         self._t_last_rx = -math.inf
         self._t_enable = self._t_resend = -math.inf
         self._axis_counters = {a.node: fp.RollingCounter() for a in config.axes}
+        self._limits_counters = {a.node: fp.RollingCounter() for a in config.axes}
         self._nodes = [a.node for a in config.axes]
         self._plan = rate_frame_plan(self._nodes)
         self._rate_counters = {base: fp.RollingCounter() for base, _ in self._plan}
@@ -256,6 +258,10 @@ class ControlLoop:
     def _start_enabling(self) -> None:
         self._t_enable = time.monotonic()
         self._t_resend = -math.inf
+        lim = self.config.limits
+        for node in self._nodes:  # the device-side limits and watchdog this configuration asks for
+            self.adapter.send(fp.encode_set_motion_limits(node, lim.motor_rate, lim.motor_accel, lim.device_watchdog,
+                                                          self._limits_counters[node].next()))
         self._set_mode(Mode.ENABLING, "enable requested")
 
     def _enter_fault(self, cause: str, auto: bool) -> None:

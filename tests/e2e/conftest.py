@@ -61,10 +61,10 @@ class Stack:
             self.env.pop(var, None)
 
     # ------------------------------------------------------------------ emulator
-    def start_emulator(self, *args: str, initial_rad=(0.0, 0.0, 0.0), watchdog: float = 0.5,
+    def start_emulator(self, *args: str, initial_rad=(0.0, 0.0, 0.0),
                        record: str | None = None) -> subprocess.Popen:
         cmd = [VIRTUAL_GIMBAL, "--interface", "socketcand", "--channel", "vcan0", "--serve", f"127.0.0.1:{self.port}",
-               "--state-file", str(self.state_file), "--watchdog-timeout", str(watchdog), "--log-level", "WARNING",
+               "--state-file", str(self.state_file), "--log-level", "WARNING",
                "--initial-euler", *map(str, initial_rad), *args]
         if record:
             cmd += ["--record", record]
@@ -95,6 +95,7 @@ class Stack:
                         "options": {"host": "127.0.0.1", "port": self.port}},
                 "loop": {"rate_hz": 500, "spin_us": 100},
                 "controller": {"kx": 2.0, "bound": 2.0},
+                "limits": {"device_watchdog": 0.5},  # the shared test machine stalls processes for 0.1 s at times
                 "timeouts": {"feedback": 0.25, "heartbeat": 1.0, "enable": 2.0, "bus_silence": 1.0},
                 "control": {"socket": self.socket, "group": "root"}}
         for key, value in sections.items():

@@ -21,8 +21,8 @@ def cpu_seconds(pid: int) -> float:
 
 
 def test_kill_9_motors_stop_by_their_watchdog(stack):
-    stack.start_emulator(watchdog=0.1)
-    stack.start_daemon()
+    stack.start_emulator()
+    stack.start_daemon(limits={"device_watchdog": 0.1})  # set on every axis at enable
     stack.cli("track", "--rate", "0", "0", "1.0")
     wait_for(lambda: abs(stack.true_state()["joint_rates"][2]) > 0.8, 20, "yaw spinning")
     killed_at = time.time()

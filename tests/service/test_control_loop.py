@@ -45,6 +45,7 @@ class Rig:
         data = {"bus": {"interface": "virtual", "channel": channel, "options": {}},
                 "loop": {"rate_hz": 250, "spin_us": 0},
                 "controller": {"kx": 2.0, "bound": 2.0},
+                "limits": {"device_watchdog": 0.5},  # robust to 0.1 s stalls of a loaded machine
                 "timeouts": {"feedback": 0.3, "heartbeat": 1.0}}
         for key, value in overrides.items():
             data.setdefault(key, {}).update(value)
@@ -105,11 +106,12 @@ def test_starting_idle_setpoint_reached_then_stop(rig):
 
 
 def test_motor_fault_disables_and_needs_enable(rig):
-    r = rig()
+    r = rig(limits={"device_watchdog": 0.4, "motor_rate": 5.0})
     wait_for(lambda: r.loop.mode is Mode.IDLE, what="idle")
     assert submit(r.loop, Enable())["ok"]
     wait_for(lambda: r.loop.mode is Mode.TRACKING, what="tracking")
-    with r.runner.locked() as emu:
+    with r.runner.locked() as emu:  # enabling sent the configured device limits
+        assert [(a.watchdog_timeout, a.max_rate) for a in emu.axes.values()] == [(0.4, 5.0)] * 3
         emu.axes[2].latch_fault(fp.Fault.OVERCURRENT, "test")
     wait_for(lambda: r.loop.mode is Mode.FAULT, what="fault")
     assert "roll (node 2) reports FAULT (OVERCURRENT)" in r.loop.fault and not r.loop.fault_auto
