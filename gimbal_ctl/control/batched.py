@@ -9,8 +9,30 @@ import numpy as np
 
 
 def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a . b`` over the last axis."""
-    return (a * b).sum(axis=-1)
+    """``a . b`` over the last axis (a plain sum for a few elements, einsum's loop for large batches)."""
+    if a.size <= 16:
+        return (a * b).sum(axis=-1)
+    return np.einsum("...i,...i->...", a, b)
+
+
+def norm(a: np.ndarray) -> np.ndarray:
+    """``|a|`` over the last axis."""
+    return np.sqrt(dot(a, a))
+
+
+def outer(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a b^T`` for vectors (..., m), (..., n)."""
+    return a[..., :, None] @ b[..., None, :]
+
+
+def select(values: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """``values[..., index, ...]`` per batch element: ``index`` has the batch shape B, values (*B, K, *rest)."""
+    index = np.asarray(index)
+    if index.ndim == 0:  # one system (the daemon): plain indexing
+        return values[index]
+    flat = values.reshape((index.size,) + values.shape[index.ndim:])
+    picked = flat[np.arange(index.size), index.ravel()]
+    return picked.reshape(index.shape + values.shape[index.ndim + 1:])
 
 
 def matvec(A: np.ndarray, v: np.ndarray) -> np.ndarray:

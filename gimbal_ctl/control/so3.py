@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .batched import dot
+from .batched import dot, norm, outer, select
 
 IDENTITY = np.eye(3)
 _SMALL = 1e-6  # below this angle the series forms are used (their truncation error is below 1e-24)
@@ -49,7 +49,7 @@ def exp(w: np.ndarray) -> np.ndarray:
     safe = np.where(small, 1.0, th)
     a = np.where(small, 1.0 - th2 / 6.0, np.sin(safe) / safe)
     b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
-    R = (b[..., None, None] * w[..., :, None]) * w[..., None, :] + a[..., None, None] * hat(w)
+    R = outer(b[..., None] * w, w) + a[..., None, None] * hat(w)
     diag = 1.0 - b * th2  # = cos(t)
     for i in range(3):
         R[..., i, i] += diag
@@ -87,8 +87,7 @@ def quat_direction(R: np.ndarray) -> np.ndarray:
     batch = R.shape[:-2]
     K = R.reshape(batch + (9,)) @ _KC + _K0  # vec16(K), row-major
     k = K[..., ::5].argmax(axis=-1)  # the diagonal of K
-    K = K.reshape(batch + (4, 4))
-    return K[k] if not batch else np.take_along_axis(K, k[..., None, None], axis=-2)[..., 0, :]
+    return select(K.reshape(batch + (4, 4)), k)
 
 
 def quat_from_matrix(R: np.ndarray) -> np.ndarray:
@@ -153,7 +152,7 @@ def angle(R: np.ndarray) -> np.ndarray:
     """Rotation angle of R in [0, pi]: ``atan2(|vee(R)|, (tr R - 1) / 2)``, i.e. atan2(sin, cos), accurate to
     machine precision near 0 and near pi (unlike acos of the trace)."""
     R = np.asarray(R, dtype=float)
-    s = np.linalg.norm(vee(R), axis=-1)
+    s = norm(vee(R))
     c = 0.5 * (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0)
     return np.arctan2(s, c)
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .batched import dot
+from .batched import dot, select
 
 
 def potentials(beta: np.ndarray, in_domain: np.ndarray, beta_identity: np.ndarray) -> np.ndarray:
@@ -26,11 +26,7 @@ def potentials(beta: np.ndarray, in_domain: np.ndarray, beta_identity: np.ndarra
 
 def current(values: np.ndarray, q: np.ndarray) -> np.ndarray:
     """The entry of chart q of a per-chart array (..., Q, ...) -> (..., ...)."""
-    q = np.asarray(q)
-    if q.ndim == 0:  # one system (the daemon): plain indexing
-        return values[q]
-    idx = q.reshape(q.shape + (1,) * (values.ndim - q.ndim))
-    return np.take_along_axis(values, idx, axis=q.ndim).squeeze(q.ndim)
+    return select(values, q)
 
 
 def hysteresis_gap(W: np.ndarray, q: np.ndarray) -> np.ndarray:

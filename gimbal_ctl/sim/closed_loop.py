@@ -18,6 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from gimbal_ctl.control import se3, so2, so3, synergy
+from gimbal_ctl.control.batched import norm
 from gimbal_ctl.control.controller import HybridController
 
 from .hybrid import HybridSystem
@@ -96,7 +97,7 @@ class ClosedLoop(HybridSystem):
     def flow(self, t: float, s: LoopState, dt: float, cache: _Cache):
         u = self.controller.feedback(cache.measured, s.q, cache.beta, s.xi)
         V = synergy.current(cache.W, s.q)
-        outputs = {"q": s.q, "input_norm": np.linalg.norm(u, axis=-1), "error_deg": self.group.error_deg(s.x),
+        outputs = {"q": s.q, "input_norm": norm(u), "error_deg": self.group.error_deg(s.x),
                    "potential": V}
         if s.xi is None:
             return s._replace(x=s.x @ self.group.exp(dt * u)), outputs
