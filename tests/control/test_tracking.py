@@ -23,13 +23,13 @@ def test_error_dynamics_eq32_by_finite_differences():
 @pytest.mark.parametrize("law,atlas", [("saturated", "cayley"), ("saturated", "log"), ("gradient", "cayley")])
 def test_a_moving_reference_is_tracked_from_angle_pi(law, atlas):
     """Rd(t) turns at w_d(t) = (0.3 sin t, 0.2, 0.4 cos 0.5 t) rad/s; the gimbal starts at angle pi from Rd(0).
-    1 kHz zero-order hold; after 15 s the error stays below 0.05 deg."""
+    500 Hz zero-order hold; after 12 s the error stays below 0.05 deg."""
     tracker = AttitudeTracker(make_controller("so3", law, atlas))
-    dt = 1e-3
+    dt = 2e-3
     Rd = np.eye(3)
     R = so3.half_turn(np.array([0.3, -1.0, 0.5]))
     errors, charts = [], []
-    for k in range(20_000):
+    for k in range(8_000):
         t = k * dt
         w_d = np.array([0.3 * np.sin(t), 0.2, 0.4 * np.cos(0.5 * t)])
         w_b = tracker.update(R, Rd, w_d)
@@ -40,7 +40,7 @@ def test_a_moving_reference_is_tracked_from_angle_pi(law, atlas):
     errors = np.degrees(errors)
     assert errors[0] == pytest.approx(180.0)
     assert charts[0] != 0  # q(0) is the best chart; chart 0 does not contain angle pi
-    assert errors[15_000:].max() < 0.05
+    assert errors[6_000:].max() < 0.05
 
 
 def test_tracker_refuses_the_second_order_law():
