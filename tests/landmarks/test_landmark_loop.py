@@ -2,7 +2,7 @@
 
 Batch runs: 500 initial errors Me(0) (100 of them rotations of angle exactly pi, incl. the 13 special axes,
 with |pe(0)| = 10 m; the rest Haar-uniform with pe uniform in the 10 m ball), desired trajectory
-``PoseTrajectory`` (turning and moving), 20 s at dt = 10 ms (zero-order hold), q(0) = 0.
+``PoseTrajectory`` (turning and moving), 20 s (gradient law: 12 s) at dt = 10 ms (zero-order hold), q(0) = 0.
 """
 
 import numpy as np
@@ -43,7 +43,8 @@ def Me0():
 def test_global_convergence_from_500_initial_poses(Me0, law, atlas):
     at_pi = so3.angle(Me0[:, :3, :3]) > np.pi - 1e-12
     assert at_pi.sum() == 100
-    arc, rec = _run(_loop(law, atlas), Me0, duration=20.0, dt=1e-2)
+    duration = 12.0 if law == "gradient" else 20.0  # the gradient law (kx = 4, pi^2) settles fastest
+    arc, rec = _run(_loop(law, atlas), Me0, duration=duration, dt=1e-2)
     assert arc.cause == "end of TSPAN"
     print(f"{law}/{atlas}: worst final angle {rec.final_error_deg.max():.2e} deg, |pe| "
           f"{rec.final_position_error.max():.1e} m, t5 max {rec.settling_time(5.0).max():.2f} s, "

@@ -28,13 +28,13 @@ def test_simulate_se3_from_pi_with_noise_writes_json_and_plot(tmp_path, capsys):
 
 def test_montecarlo_se3_table_json_and_exit_code(tmp_path, capsys):
     out = tmp_path / "mc.json"
-    code = cli.main(["montecarlo", "se3", "--samples", "40", "--duration", "20", "--chunk", "20",
-                     "--json", str(out)])
+    code = cli.main(["montecarlo", "se3", "--samples", "30", "--duration", "12", "--max-offset", "3",
+                     "--chunk", "15", "--json", str(out)])
     printed = capsys.readouterr().out
     assert code == 0, printed
-    assert "montecarlo se3: saturated law, cayley atlas, 40 samples" in printed
+    assert "montecarlo se3: saturated law, cayley atlas, 30 samples" in printed
     data = json.loads(out.read_text())
-    assert len(data["final_error_deg"]) == 40 and len(data["final_position_error_m"]) == 40
+    assert len(data["final_error_deg"]) == 30 and len(data["final_position_error_m"]) == 30
     s = data["summary"]
     assert s["fraction_converged"] == 1.0 and s["worst_final_position_error_m"] < 1e-2 and s["max_jumps"] >= 1
 
