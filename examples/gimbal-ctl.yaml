@@ -18,6 +18,7 @@ axes:                     # node ids and calibration: lambda_i = sign * (encoder
 loop:
   rate_hz: 500            # 1..1000
   spin_us: 250            # busy-wait before each deadline while enabled (sharper timing, costs CPU)
+  realtime_priority: 0    # 1..99: SCHED_FIFO for the loop thread (needs CAP_SYS_NICE / LimitRTPRIO=)
 
 controller:               # the synergistic hybrid tracker (gimbal_ctl.control)
   law: saturated          # saturated | gradient (the second-order law needs torque, not rate, input)

@@ -111,10 +111,13 @@ class TimeoutsConfig:
 
 @dataclass(frozen=True)
 class LoopConfig:
-    """``rate_hz``: control rate (<= 1000); ``spin_us``: busy-wait before each deadline (tracking only)."""
+    """``rate_hz``: control rate (<= 1000); ``spin_us``: busy-wait before each deadline (tracking only);
+    ``realtime_priority``: 1..99 runs the loop thread SCHED_FIFO at that priority (needs CAP_SYS_NICE or
+    LimitRTPRIO=), 0 = normal scheduling."""
 
     rate_hz: float = 500.0
     spin_us: float = 250.0
+    realtime_priority: int = 0
 
     @property
     def period(self) -> float:
@@ -280,7 +283,7 @@ def parse_config(data: Any, path: str = "<string>") -> Config:
     top = _Reader(path, data, "")
     top.check_keys(("bus", "axes", "loop", "controller", "limits", "timeouts", "control"))
     loop = top.section("loop")
-    loop.check_keys(("rate_hz", "spin_us"))
+    loop.check_keys(("rate_hz", "spin_us", "realtime_priority"))
     control = top.section("control")
     control.check_keys(("socket", "group", "max_request_bytes"))
     socket_path = control.string("socket", DEFAULT_SOCKET)
@@ -291,7 +294,8 @@ def parse_config(data: Any, path: str = "<string>") -> Config:
         bus=_bus(top.section("bus")),
         axes=_axes(top.section("axes")),
         loop=LoopConfig(rate_hz=loop.number("rate_hz", 500.0, 1.0, MAX_RATE_HZ),  # type: ignore[arg-type]
-                        spin_us=loop.number("spin_us", 250.0, 0.0, 2000.0)),  # type: ignore[arg-type]
+                        spin_us=loop.number("spin_us", 250.0, 0.0, 2000.0),  # type: ignore[arg-type]
+                        realtime_priority=loop.integer("realtime_priority", 0, 0, 99)),  # type: ignore[arg-type]
         controller=_controller(top.section("controller")),
         limits=_limits(top.section("limits")),
         timeouts=_timeouts(top.section("timeouts")),

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import queue
 import time
 from enum import Enum
@@ -125,6 +126,7 @@ class ControlLoop:
     def run(self) -> None:
         """Run until :meth:`request_stop`; then command zero and disable every axis."""
         self.adapter.start()
+        self._set_realtime(self.config.loop.realtime_priority)
         self.notifier.status(self._status_line())
         while not self._stop:
             now = self.ticker.wait(precise=self.mode in (Mode.ENABLING, Mode.TRACKING))
@@ -133,6 +135,19 @@ class ControlLoop:
         self.notifier.stopping()
         self._zero_and_disable()
         log.info("stopped: zero commanded and every axis disabled")
+
+    @staticmethod
+    def _set_realtime(priority: int) -> None:
+        """SCHED_FIFO for the calling (loop) thread only; threads started earlier keep normal scheduling."""
+        if priority <= 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except OSError as exc:
+            log.warning("loop.realtime_priority %d refused (%s): running with normal scheduling; grant "
+                        "CAP_SYS_NICE or LimitRTPRIO= to use it", priority, exc.strerror)
+        else:
+            log.info("loop thread runs SCHED_FIFO priority %d", priority)
 
     def request_stop(self) -> None:
         """Ask :meth:`run` to return at the end of the current cycle (signal-handler safe)."""

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
-
 
 class Ticker:
     """Fixed-rate cycle clock: ``period`` s, busy-wait ``spin`` s before each deadline when ``precise``."""
@@ -65,27 +63,40 @@ class Ticker:
 
 
 class LatencyStats:
-    """The last ``size`` samples in a ring buffer (one float store per sample); summaries on demand."""
+    """A histogram of durations since start: 5 us bins up to 20 ms plus an overflow bin, and the maximum.
 
-    def __init__(self, size: int = 8192) -> None:
-        self._buf = np.zeros(size)
+    :meth:`add` is one division and one list increment (no allocation, nothing that holds the GIL long), so
+    the loop can record every cycle; :meth:`summary` derives percentiles from the counts on request.
+    """
+
+    BIN = 5e-6  # s
+    BINS = 4000  # 20 ms
+
+    def __init__(self) -> None:
+        self.counts = [0] * (self.BINS + 1)
         self.count = 0
         self.max = 0.0
 
     def add(self, x: float) -> None:
-        self._buf[self.count % self._buf.size] = x
+        i = int(x / self.BIN)
+        self.counts[i if 0 <= i < self.BINS else self.BINS] += 1
         self.count += 1
         if x > self.max:
             self.max = x
 
-    def reset(self) -> None:
-        self.count, self.max = 0, 0.0
+    def percentile(self, p: float) -> float:
+        """The upper edge of the bin holding the ``p``-th percentile (s); the maximum if it overflowed."""
+        rank, seen = p / 100.0 * self.count, 0
+        for i, c in enumerate(self.counts):
+            seen += c
+            if seen >= rank and c:
+                return self.max if i == self.BINS else min((i + 1) * self.BIN, self.max)
+        return self.max
 
     def summary(self, scale: float = 1.0) -> dict[str, float | int]:
-        """``{"n", "p50", "p99", "max"}`` over the buffered samples, times ``scale`` (e.g. 1e6 for us)."""
-        n = min(self.count, self._buf.size)
-        if n == 0:
+        """``{"n", "p50", "p99", "max"}`` times ``scale`` (e.g. 1e6 for us); ``{"n": 0}`` when empty."""
+        if self.count == 0:
             return {"n": 0}
-        p50, p99 = np.percentile(self._buf[:n].copy(), (50, 99))
-        return {"n": self.count, "p50": round(float(p50) * scale, 1), "p99": round(float(p99) * scale, 1),
+        return {"n": self.count, "p50": round(self.percentile(50) * scale, 1),
+                "p99": round(self.percentile(99) * scale, 1), "p99.9": round(self.percentile(99.9) * scale, 1),
                 "max": round(self.max * scale, 1)}

@@ -28,11 +28,15 @@ def test_overrun_counts_misses_and_skips_cycles():
     assert now - time.monotonic() < 0.001
 
 
-def test_latency_stats_ring_buffer():
-    stats = LatencyStats(size=100)
+def test_latency_stats_histogram():
+    stats = LatencyStats()
     assert stats.summary() == {"n": 0}
     for i in range(1000):
-        stats.add(float(i))
-    s = stats.summary()
-    assert s["n"] == 1000 and s["max"] == 999.0
-    assert 940 <= s["p50"] <= 960  # only the last 100 samples (900..999)
+        stats.add(i * 1e-6)  # 0 .. 999 us
+    stats.add(0.5)  # one overflow: 500 ms
+    s = stats.summary(1e6)
+    assert s["n"] == 1001 and s["max"] == 500000.0
+    assert 495 <= s["p50"] <= 505 and 985 <= s["p99"] <= 995  # 5 us bins
+    assert s["p99.9"] <= 1000.0
+    stats.add(0.6)
+    assert stats.percentile(100) == 0.6
