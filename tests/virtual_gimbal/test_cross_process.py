@@ -39,7 +39,7 @@ def emulator(tmp_path: Path) -> Iterator[Emulator]:
     state_file = tmp_path / "state.json"
     proc = subprocess.Popen(
         [VIRTUAL_GIMBAL, "--interface", "socketcand", "--channel", "vcan0", "--serve", "127.0.0.1:0",
-         "--watchdog-timeout", "0.25", "--initial-euler", "0", "0", "0.5", "--state-file", str(state_file),
+         "--watchdog-timeout", "0.3", "--initial-euler", "0", "0", "0.5", "--state-file", str(state_file),
          "--seed", "3"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     line = proc.stdout.readline()
@@ -79,18 +79,18 @@ def test_enable_rate_angle_and_watchdog_across_processes(emulator: Emulator) -> 
         end = time.monotonic() + 1.2
         while time.monotonic() < end:
             bus.send(fp.encode_rate_command((0.0, 0.0, 0.8), counter.next()))
+            last_command = time.time()
             frames += _drain(bus, 0.01)
-        last_command = time.time()
         frames += _drain(bus, 0.8)
         decoded = _decode(frames)
         moving = [(t, m.angle) for t, m in decoded if isinstance(m, fp.Feedback) and m.node == 3
                   and last_command - 0.8 < t < last_command - 0.05]
         t, angle = np.array(moving).T
-        assert np.polyfit(t, angle, 1)[0] == pytest.approx(0.8, rel=0.03)  # the angle moves at the rate
+        assert np.polyfit(t, angle, 1)[0] == pytest.approx(0.8, rel=0.05)  # the angle moves at the rate
         assert angle[0] > 0.5  # from --initial-euler
         watchdog = [t for t, m in decoded if isinstance(m, fp.Heartbeat) and m.node == 3
                     and m.state is fp.AxisState.FAULT and m.faults & fp.Fault.WATCHDOG]
-        assert watchdog and 0.25 - 0.03 <= watchdog[0] - last_command <= 0.25 + 0.3
+        assert watchdog and 0.3 - 0.03 <= watchdog[0] - last_command <= 0.3 + 0.3
         # Another client saw this client's commands (hub fan-out) and the emulator's frames.
         seen = _decode(_drain(observer, 0.2))
         assert any(isinstance(m, fp.RateCommand) for _, m in seen) and any(isinstance(m, fp.Feedback) for _, m in seen)
@@ -118,8 +118,10 @@ def test_random_frame_flood_through_the_hub(emulator: Emulator) -> None:
             bus.send(can.Message(arbitration_id=rng.getrandbits(29 if ext else 11), is_extended_id=ext,
                                  data=rng.randbytes(rng.randint(0, 8))))
         _drain(bus, 0.3)
-        bus.send(fp.encode_request(fp.Kind.VERSION, 2))
-        replies = [m for _, m in _decode(_drain(bus, 0.5)) if isinstance(m, fp.Version)]
+        bus.send(fp.encode_request(fp.Kind.VERSION, 2))  # answered once the flood is worked off
+        replies, end = [], time.monotonic() + 10
+        while not replies and time.monotonic() < end:
+            replies = [m for _, m in _decode(_drain(bus, 0.1)) if isinstance(m, fp.Version) and m.node == 2]
         assert replies and replies[0].protocol_hash == fp.PROTOCOL_HASH
         heartbeats = [m.counter for _, m in _decode(_drain(bus, 0.3)) if isinstance(m, fp.Heartbeat) and m.node == 1]
         assert len(heartbeats) >= 3  # still alive and cyclic

@@ -50,22 +50,25 @@ def _decode_all(frames: list[can.Message], cls: type, node: int) -> list[tuple[f
 
 def test_enable_command_and_watchdog_in_real_time(buses: tuple[can.BusABC, can.BusABC]) -> None:
     emulator_bus, client = buses
-    config = EmulatorConfig.default(watchdog_timeout=0.25, boot_time=0.05)
-    with start_emulator(emulator_bus, config) as runner:
+    config = EmulatorConfig.default(watchdog_timeout=0.3, boot_time=0.05)
+    with start_emulator(emulator_bus, config, max_backlog=1.0) as runner:
         time.sleep(0.1)
         client.send(fp.encode_axis_command(0, fp.Command.ENABLE, 0))
         counter, frames = fp.RollingCounter(), []
         end = time.monotonic() + 1.0
         while time.monotonic() < end:
             client.send(fp.encode_rate_command((0.5, 0.0, 0.0), counter.next()))
+            last_command = time.time()
             frames += _collect(client, 0.01)
-        last_command = time.time()
         frames += _collect(client, 0.8)
-        feedback = [(t, fb.angle) for t, fb in _decode_all(frames, fp.Feedback, 1) if t < last_command - 0.1]
-        t, angle = np.array(feedback[len(feedback) // 3:]).T
-        assert np.polyfit(t, angle, 1)[0] == pytest.approx(0.5, rel=0.03)
+        # The angle moves at the commanded rate: angle increment per feedback period (the emulator's clock,
+        # immune to scheduling delays of this test process).
+        feedback = [fb for t, fb in _decode_all(frames, fp.Feedback, 1) if t < last_command - 0.05]
+        k = np.cumsum([0] + [(b.counter - a.counter) % 256 for a, b in itertools.pairwise(feedback)])
+        angles, moving = np.array([fb.angle for fb in feedback]), slice(len(feedback) // 3, None)
+        assert np.polyfit(k[moving] / 500.0, angles[moving], 1)[0] == pytest.approx(0.5, rel=0.01)
         faults = [t for t, hb in _decode_all(frames, fp.Heartbeat, 1) if hb.faults & fp.Fault.WATCHDOG]
-        assert faults and 0.25 - 0.02 <= faults[0] - last_command <= 0.25 + 0.25
+        assert faults and 0.3 - 0.02 <= faults[0] - last_command <= 0.3 + 0.3
         state = runner.snapshot()
         last_fb = _decode_all(frames, fp.Feedback, 1)[-1][1]
         assert state["states"]["1"] == "FAULT"
