@@ -6,10 +6,11 @@ import contextlib
 import os
 import signal
 import socket
+import subprocess
 import time
 
 import can
-from conftest import wait_for
+from conftest import BIN, wait_for
 
 import firmware_protocol as fp
 
@@ -42,8 +43,9 @@ def test_kill_9_motors_stop_by_their_watchdog(stack):
 
 def test_sigterm_disables_every_axis_and_exits_0_within_1s(stack, tmp_path):
     record = str(tmp_path / "emulator.log")
+    daemon_record = tmp_path / "daemon.log"
     stack.start_emulator(record=record)
-    stack.start_daemon()
+    stack.start_daemon("--record", str(daemon_record))
     stack.cli("track", "--rate", "0", "0", "0.5")
     wait_for(lambda: stack.status()["mode"] == "tracking", 20, "tracking")
     time.sleep(0.3)
@@ -67,6 +69,11 @@ def test_sigterm_disables_every_axis_and_exits_0_within_1s(stack, tmp_path):
     last_rate = [m for m in host if isinstance(m, fp.RateCommand)][-1]
     assert last_rate.rates == (0.0, 0.0, 0.0)  # zero commanded before disabling
     assert "stopped: zero commanded and every axis disabled" in stack.daemon_log()
+    # the daemon's own --record file: all traffic, readable by cantools decode
+    decoded = subprocess.run([str(BIN / "cantools"), "decode", fp.DBC_PATH], stdin=daemon_record.open(),
+                             capture_output=True, text=True, timeout=120).stdout
+    assert decoded.count("RateCommand_1(") > 100 and decoded.count("Feedback_3(") > 100
+    assert decoded.count("AxisCommand_3(") >= 2  # enable, and the disable at SIGTERM
 
 
 def test_emulator_killed_and_restarted(stack):
@@ -114,6 +121,8 @@ def test_sd_notify_ready_watchdog_and_none_while_faulted(stack, tmp_path):
     pings = [t for t, m in drain(1.5) if m == "WATCHDOG=1"]
     assert len(pings) >= 6, f"{len(pings)} WATCHDOG=1 in 1.5 s at WATCHDOG_USEC/2 = 0.1 s"
     assert any(m.startswith("STATUS=mode idle") for _, m in msgs)
+    first = stack.daemon_log().splitlines()[0]  # under systemd: journald priority prefix, no timestamp of its own
+    assert first.startswith("<6>gimbal_ctl.") and not first[3:7].isdigit(), first
     os.kill(stack.emulator.pid, signal.SIGSTOP)  # feedback stops: fault
     try:
         fault_msgs = []
@@ -129,3 +138,23 @@ def test_sd_notify_ready_watchdog_and_none_while_faulted(stack, tmp_path):
     stack.daemon.send_signal(signal.SIGTERM)
     assert stack.daemon.wait(5) == 0
     assert any(m == "STOPPING=1" for _, m in drain(0.2))
+
+
+def test_sighup_reloads_or_refuses_with_a_clear_log_line(stack):
+    bus = {"interface": "virtual", "channel": "e2e-reload", "options": {}}
+    stack.start_daemon(wait_mode="starting", bus=bus, loop={"rate_hz": 500})
+    assert stack.status()["loop"]["rate_hz"] == 500
+    stack.write_config(bus=bus, loop={"rate_hz": 250}, controller={"kx": 3.0})
+    stack.daemon.send_signal(signal.SIGHUP)
+    wait_for(lambda: stack.status()["loop"]["rate_hz"] == 250, 10, "the new loop rate")
+    assert "configuration reloaded from" in stack.daemon_log()
+    config = stack.tmp / "gimbal-ctl.yaml"
+    config.write_text("loop: {rate_hz: fast}\n")
+    stack.daemon.send_signal(signal.SIGHUP)
+    wait_for(lambda: "reload refused" in stack.daemon_log(), 10, "the refusal")
+    assert f"reload refused: {config}: loop.rate_hz: expected a number" in stack.daemon_log()
+    stack.write_config(bus={**bus, "channel": "elsewhere"})
+    stack.daemon.send_signal(signal.SIGHUP)
+    wait_for(lambda: "bus changed" in stack.daemon_log(), 10, "the restart-required refusal")
+    assert "reload refused: bus changed in" in stack.daemon_log() and "restart the service" in stack.daemon_log()
+    assert stack.daemon.poll() is None and stack.status()["loop"]["rate_hz"] == 250
