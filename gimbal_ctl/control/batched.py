@@ -15,6 +15,12 @@ def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("...i,...i->...", a, b)
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b = S(a) b`` over the last axis, by components (faster than np.cross on small batches)."""
+    return np.stack((a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]), axis=-1)
+
+
 def norm(a: np.ndarray) -> np.ndarray:
     """``|a|`` over the last axis."""
     return np.sqrt(dot(a, a))

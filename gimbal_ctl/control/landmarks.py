@@ -15,23 +15,18 @@ from __future__ import annotations
 import numpy as np
 
 from . import se3
+from .batched import cross, dot
 
 #: singular values of H below this fraction of the largest count as zero (coplanar landmarks: rank 3)
 RANK_TOLERANCE = 1e-9
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a x b`` by components (the cofactors below)."""
-    return np.stack((a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]), axis=-1)
 
 
 def _cofactor_and_det(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``cof(X)`` and ``det(X)`` of 3x3 X: with columns a, b, c the cofactor columns are b x c, c x a, a x b,
     ``det = a . (b x c)`` and ``X^-T = cof(X) / det(X)``."""
     a, b, c = X[..., :, 0], X[..., :, 1], X[..., :, 2]
-    cof = np.stack((_cross(b, c), _cross(c, a), _cross(a, b)), axis=-1)
-    return cof, np.einsum("...i,...i->...", a, cof[..., :, 0])
+    cof = np.stack((cross(b, c), cross(c, a), cross(a, b)), axis=-1)
+    return cof, dot(a, cof[..., :, 0])
 
 
 def project_to_so3(A: np.ndarray, tol: float = 1e-13, max_iter: int = 8) -> np.ndarray:

@@ -24,6 +24,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .batched import dot, norm, rmatvec
+
 
 class ThrustCommand(NamedTuple):
     """Output of the position controller."""
@@ -81,11 +83,11 @@ class PositionController:
         h = np.sqrt(F[..., 0] ** 2 + F[..., 1] ** 2)
         scale = np.minimum(1.0, math.tan(self.tilt_max) * F[..., 2] / np.maximum(h, 1e-300))
         F[..., :2] *= scale[..., None]
-        nF = np.sqrt(np.einsum("...i,...i->...", F, F))
+        nF = norm(F)
         r3d = F / nF[..., None]
         thrust = np.clip(self.mass * nF, t_min, t_max)
-        r3d_dot = (r3d * np.einsum("...i,...i->...", r3d, j_d)[..., None] - j_d) / nF[..., None]
-        b = np.einsum("...ji,...j->...i", R, self.k_tilt * r3d + r3d_dot)
+        r3d_dot = (r3d * dot(r3d, j_d)[..., None] - j_d) / nF[..., None]
+        b = rmatvec(R, self.k_tilt * r3d + r3d_dot)
         w12 = np.zeros_like(b)
         w12[..., 0], w12[..., 1] = -b[..., 1], b[..., 0]
         n = np.sqrt(w12[..., 0] ** 2 + w12[..., 1] ** 2)

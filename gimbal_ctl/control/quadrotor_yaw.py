@@ -22,22 +22,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from .batched import cross, dot, matvec, rmatvec
+
 #: smallest |S(r3) rd| accepted (rd within 0.06 deg of the thrust axis is refused)
 MIN_TRANSVERSE = 1e-3
-
-
-_EPS = np.zeros((3, 3, 3))
-_EPS[0, 1, 2] = _EPS[1, 2, 0] = _EPS[2, 0, 1] = 1.0
-_EPS[0, 2, 1] = _EPS[2, 1, 0] = _EPS[1, 0, 2] = -1.0
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.einsum("...i,...i->...", a, b)
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a x b = S(a) b`` (Levi-Civita contraction; several times faster than np.cross on small batches)."""
-    return np.einsum("ijk,...j,...k->...i", _EPS, a, b)
 
 
 def _thrust_axis(R: np.ndarray) -> np.ndarray:
@@ -46,7 +34,7 @@ def _thrust_axis(R: np.ndarray) -> np.ndarray:
 
 def _transverse(r3: np.ndarray, rd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``S(r3) rd`` and its norm, refusing rd parallel to the thrust axis."""
-    s = _cross(r3, rd)
+    s = cross(r3, rd)
     n = np.linalg.norm(s, axis=-1)
     if np.any(~(n >= MIN_TRANSVERSE)):
         raise ValueError(f"heading reference rd is (nearly) parallel to the thrust axis r3: |S(r3) rd| = "
@@ -58,12 +46,12 @@ def heading_reference(R: np.ndarray, rd: np.ndarray) -> np.ndarray:
     """``r1d = -S(r3)^2 rd / |S(r3) rd|`` of eq. (51), in the inertial frame."""
     r3 = _thrust_axis(R)
     s, n = _transverse(r3, rd)
-    return -_cross(r3, s) / n[..., None]
+    return -cross(r3, s) / n[..., None]
 
 
 def yaw_error(R: np.ndarray, rd: np.ndarray) -> np.ndarray:
     """``Rz`` of eqs. (58)-(60) from ``e1d = R^T r1d`` (52), shape (..., 2, 2); ``Rz = R2(alpha)`` (E7)."""
-    e1d = np.einsum("...ji,...j->...i", R, heading_reference(R, rd))
+    e1d = rmatvec(R, heading_reference(R, rd))
     cz, sz = e1d[..., 0], -e1d[..., 1]
     return np.stack((np.stack((cz, -sz), -1), np.stack((sz, cz), -1)), -2)
 
@@ -74,8 +62,8 @@ def _drift(R: np.ndarray, w12: np.ndarray, rd: np.ndarray, rd_dot: np.ndarray) -
     _, n = _transverse(r3, rd)
     w12 = np.asarray(w12, dtype=float)
     w12 = np.concatenate((w12[..., :2], np.zeros(w12.shape[:-1] + (1,))), axis=-1)
-    Rw12 = np.einsum("...ij,...j->...i", R, w12)
-    return (_dot(rd, _cross(r3, rd_dot)) - _dot(rd, Rw12) * _dot(rd, r3)) / n**2
+    Rw12 = matvec(R, w12)
+    return (dot(rd, cross(r3, rd_dot)) - dot(rd, Rw12) * dot(rd, r3)) / n**2
 
 
 def yaw_rate_bar(R: np.ndarray, w_b: np.ndarray, rd: np.ndarray, rd_dot: np.ndarray) -> np.ndarray:

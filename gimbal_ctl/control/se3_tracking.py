@@ -23,26 +23,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import so3
-
-
-def _mv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
-    return np.einsum("...ij,...j->...i", A, x)
-
-
-def _mtv(A: np.ndarray, x: np.ndarray) -> np.ndarray:
-    return np.einsum("...ji,...j->...i", A, x)
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return _mv(so3.hat(a), b)
+from .batched import cross, matvec, rmatvec
 
 
 def error_velocity(Me: np.ndarray, wb: np.ndarray, vb: np.ndarray, wd: np.ndarray, vd: np.ndarray
                    ) -> tuple[np.ndarray, np.ndarray]:
     """``(we, ve)`` of eq. (85): ``we = wd - Re^T wb``, ``ve = vd - Re^T vb - Re^T S(wb) pe``."""
     Re, pe = Me[..., :3, :3], Me[..., :3, 3]
-    return wd - _mtv(Re, wb), vd - _mtv(Re, vb + _cross(wb, pe))
+    return wd - rmatvec(Re, wb), vd - rmatvec(Re, vb + cross(wb, pe))
 
 
 def body_velocity(Me: np.ndarray, we: np.ndarray, ve: np.ndarray, wd: np.ndarray, vd: np.ndarray
@@ -50,14 +38,14 @@ def body_velocity(Me: np.ndarray, we: np.ndarray, ve: np.ndarray, wd: np.ndarray
     """``(wb, vb)`` that realise the error inputs ``(we, ve)``: eq. (85) solved, ``wb = Re (wd - we)``,
     ``vb = Re (vd - ve) - S(wb) pe``."""
     Re, pe = Me[..., :3, :3], Me[..., :3, 3]
-    wb = _mv(Re, wd - we)
-    return wb, _mv(Re, vd - ve) - _cross(wb, pe)
+    wb = matvec(Re, wd - we)
+    return wb, matvec(Re, vd - ve) - cross(wb, pe)
 
 
 def gyroscopic(J: np.ndarray, wb: np.ndarray) -> np.ndarray:
     """``J^-1 S(wb) J wb``, the term of (86)-(88) (``wb_dot = -gyroscopic + n``)."""
     J = np.asarray(J, dtype=float)
-    return np.linalg.solve(J, _cross(wb, _mv(J, wb))[..., None])[..., 0]
+    return np.linalg.solve(J, cross(wb, matvec(J, wb))[..., None])[..., 0]
 
 
 def error_acceleration_drift(Me: np.ndarray, wb: np.ndarray, vb: np.ndarray, wd: np.ndarray, vd: np.ndarray,
@@ -66,10 +54,10 @@ def error_acceleration_drift(Me: np.ndarray, wb: np.ndarray, vb: np.ndarray, wd:
     """``(a_w, a_v)``: the right-hand sides of (87) and (88) (verified forms, E4 and E5) at ``n = f = 0``."""
     Re, pe = Me[..., :3, :3], Me[..., :3, 3]
     g = gyroscopic(J, wb)
-    Rt_wb = _mtv(Re, wb)
-    a_w = wd_dot + _cross(wd, Rt_wb) + _mtv(Re, g)
-    a_v = (vd_dot + _mtv(Re, _cross(wb, vb - _mv(Re, vd))) + _cross(wd, _mtv(Re, vb + _cross(wb, pe)))
-           - _mtv(Re, _cross(pe, g)))
+    Rt_wb = rmatvec(Re, wb)
+    a_w = wd_dot + cross(wd, Rt_wb) + rmatvec(Re, g)
+    a_v = (vd_dot + rmatvec(Re, cross(wb, vb - matvec(Re, vd))) + cross(wd, rmatvec(Re, vb + cross(wb, pe)))
+           - rmatvec(Re, cross(pe, g)))
     return a_w, a_v
 
 
@@ -78,5 +66,5 @@ def body_acceleration(Me: np.ndarray, a_w: np.ndarray, a_v: np.ndarray, u_w: np.
     """``(n, f)`` that make ``(we_dot, ve_dot) = (u_w, u_v)`` in (87)-(88): ``n = Re (a_w - u_w)``,
     ``f = Re (a_v - u_v) + S(pe) n``."""
     Re, pe = Me[..., :3, :3], Me[..., :3, 3]
-    n = _mv(Re, a_w - u_w)
-    return n, _mv(Re, a_v - u_v) + _cross(pe, n)
+    n = matvec(Re, a_w - u_w)
+    return n, matvec(Re, a_v - u_v) + cross(pe, n)

@@ -48,6 +48,13 @@ def best_chart(W: np.ndarray) -> np.ndarray:
     return W.argmin(axis=-1)
 
 
+def jump_where(W: np.ndarray, q: np.ndarray, mask: np.ndarray, delta: float
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The jump map G of a closed loop applied where ``mask``: ``(q+, in C, in D)`` at the new chart."""
+    q = np.where(mask, best_chart(W), q)
+    return (q, *sets(W, q, delta))
+
+
 def jump(W: np.ndarray, q: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
     """Apply the jump rule: ``(q+, jumped)`` where ``q+ = g(x)`` on the jump set and ``q`` elsewhere.
 

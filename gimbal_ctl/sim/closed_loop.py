@@ -91,8 +91,8 @@ class ClosedLoop(HybridSystem):
         return (*synergy.sets(W, s.q, self.controller.delta), _Cache(measured, W, beta))
 
     def jump(self, t: float, s: LoopState, mask: np.ndarray, cache: _Cache):
-        q = np.where(mask, synergy.best_chart(cache.W), s.q)
-        return (s._replace(q=q), *synergy.sets(cache.W, q, self.controller.delta), cache)
+        q, in_C, in_D = synergy.jump_where(cache.W, s.q, mask, self.controller.delta)
+        return s._replace(q=q), in_C, in_D, cache
 
     def flow(self, t: float, s: LoopState, dt: float, cache: _Cache):
         u = self.controller.feedback(cache.measured, s.q, cache.beta, s.xi)

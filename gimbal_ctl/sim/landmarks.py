@@ -129,13 +129,11 @@ class LandmarkLoop(HybridSystem):
         ref = self.trajectory(t)
         Me = self.landmarks.error(self.sensor.measure(s.plant.M), ref.Md, project=self.project)
         W, beta = self.controller.potentials(Me)
-        mu = synergy.hysteresis_gap(W, s.q)
-        return mu <= self.controller.delta, mu >= self.controller.delta, _Cache(ref, Me, W, beta)
+        return (*synergy.sets(W, s.q, self.controller.delta), _Cache(ref, Me, W, beta))
 
     def jump(self, t: float, s: LoopState, mask: np.ndarray, cache: _Cache):
-        q = np.where(mask, synergy.best_chart(cache.W), s.q)
-        mu = synergy.hysteresis_gap(cache.W, q)
-        return s._replace(q=q), mu <= self.controller.delta, mu >= self.controller.delta, cache
+        q, in_C, in_D = synergy.jump_where(cache.W, s.q, mask, self.controller.delta)
+        return s._replace(q=q), in_C, in_D, cache
 
     def flow(self, t: float, s: LoopState, dt: float, cache: _Cache):
         ref, Me, x = cache.ref, cache.Me, s.plant

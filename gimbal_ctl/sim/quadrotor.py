@@ -122,13 +122,11 @@ class QuadrotorLoop(HybridSystem):
         ref = self.reference(t)
         Rz = yaw_error(s.plant.R, ref.rd)
         W, beta = self.controller.potentials(Rz)
-        mu = synergy.hysteresis_gap(W, s.q)
-        return mu <= self.controller.delta, mu >= self.controller.delta, _Cache(ref, Rz, W, beta)
+        return (*synergy.sets(W, s.q, self.controller.delta), _Cache(ref, Rz, W, beta))
 
     def jump(self, t: float, s: LoopState, mask: np.ndarray, cache: _Cache):
-        q = np.where(mask, synergy.best_chart(cache.W), s.q)
-        mu = synergy.hysteresis_gap(cache.W, q)
-        return s._replace(q=q), mu <= self.controller.delta, mu >= self.controller.delta, cache
+        q, in_C, in_D = synergy.jump_where(cache.W, s.q, mask, self.controller.delta)
+        return s._replace(q=q), in_C, in_D, cache
 
     def flow(self, t: float, s: LoopState, dt: float, cache: _Cache):
         ref, x = cache.ref, s.plant

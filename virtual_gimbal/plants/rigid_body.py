@@ -17,7 +17,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from gimbal_ctl.control import se3, so3
+from gimbal_ctl.control import se3
+from gimbal_ctl.control.batched import cross
 from gimbal_ctl.control.se3_tracking import gyroscopic
 
 
@@ -55,7 +56,7 @@ class DynamicRigidBody:
     def accelerations(self, wb: np.ndarray, vb: np.ndarray, n: np.ndarray, f: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray]:
         """``(wb_dot, vb_dot)`` of eq. (86)."""
-        return -gyroscopic(self.J, wb) + n, -np.einsum("...ij,...j->...i", so3.hat(wb), vb) + f
+        return -gyroscopic(self.J, wb) + n, -cross(wb, vb) + f
 
     def step(self, s: RigidBodyState, n: np.ndarray, f: np.ndarray, dt: float) -> RigidBodyState:
         wb_dot, vb_dot = self.accelerations(s.wb, s.vb, n, f)
