@@ -46,11 +46,13 @@ def step_size(args: argparse.Namespace) -> float:
     return args.dt if args.dt is not None else DEFAULT_DT.get(args.target, 1e-3)
 
 
-def _gains(args: argparse.Namespace) -> dict[str, float]:
+def gains_from_args(args: argparse.Namespace) -> dict[str, float]:
+    """The gain options given on the command line (the others keep their recommended values)."""
     return {k: getattr(args, k) for k in GAIN_OPTIONS if getattr(args, k) is not None}
 
 
-def _so3_initial(args: argparse.Namespace) -> np.ndarray:
+def initial_attitude(args: argparse.Namespace) -> np.ndarray:
+    """The initial attitude of ``--euler P R Y`` (eq. 41, degrees) or ``--angle DEG --axis X Y Z``."""
     if args.euler is not None:
         return rotation_from_angles(np.radians(args.euler))
     axis = np.asarray(args.axis, dtype=float)
@@ -62,8 +64,9 @@ def _so3_initial(args: argparse.Namespace) -> np.ndarray:
     return so3.rotation(axis, np.radians(angle))
 
 
-def _write_outputs(args: argparse.Namespace, arrays: dict[str, Any], result: dict[str, Any], title: str,
-                   plot: Callable[[Path], None]) -> None:
+def write_outputs(args: argparse.Namespace, arrays: dict[str, Any], result: dict[str, Any],
+                  plot: Callable[[Path], None]) -> None:
+    """``--json``: the arrays and the summary under "summary"; ``--plot``: ``plot(path)``."""
     if args.json:
         payload = {key: np.asarray(value).tolist() for key, value in arrays.items()}
         payload["summary"] = result
@@ -83,8 +86,9 @@ def format_summary(result: dict[str, Any], title: str) -> str:
 def simulate_kinematic(args: argparse.Namespace) -> int:
     """``simulate so3|so2``: one run from the given initial attitude, q(0) = 0."""
     group = args.target
-    controller = make_controller(group, args.law, args.atlas, **_gains(args))
-    x0 = _so3_initial(args) if group == "so3" else so2.rotation(np.radians(180.0 if args.angle is None else args.angle))
+    controller = make_controller(group, args.law, args.atlas, **gains_from_args(args))
+    alpha0 = np.radians(180.0 if args.angle is None else args.angle)
+    x0 = initial_attitude(args) if group == "so3" else so2.rotation(alpha0)
     config = SolverConfig(dt=step_size(args), duration=args.duration)
     res, _, rec = simulate_batch(controller, group, x0[None], config, trace=True)
     trace = {k: v[:, 0] if v.ndim > 1 else v for k, v in rec.arrays().items()}
@@ -94,7 +98,7 @@ def simulate_kinematic(args: argparse.Namespace) -> int:
     title = f"simulate {group}: {args.law} law, {result['atlas']} atlas"
     print(format_summary(result, title))
     arrays = {k: trace[k] for k in ("t", "j", "q", "error_deg", "input_norm")}
-    _write_outputs(args, arrays, result, title, lambda p: plot_trace(trace, p, title))
+    write_outputs(args, arrays, result, lambda p: plot_trace(trace, p, title))
     return 0
 
 
@@ -108,7 +112,7 @@ def montecarlo_so3(args: argparse.Namespace) -> int:
         raise SystemExit("error: --samples must be at least 13 (the hard set has 13 special axes)")
     x0 = initial_attitudes(args.samples, np.random.default_rng(args.seed), args.pi_fraction)
     config = SolverConfig(dt=step_size(args), duration=args.duration)
-    task = KinematicTask("so3", args.law, args.atlas, _gains(args), config,
+    task = KinematicTask("so3", args.law, args.atlas, gains_from_args(args), config,
                          xi0_std=args.xi0_std)
     if args.workers > 1:
         with ProcessPoolExecutor(args.workers) as pool:
@@ -120,7 +124,7 @@ def montecarlo_so3(args: argparse.Namespace) -> int:
     print(format_table(stats, title))
     arrays = {"final_error_deg": result.final_error_deg, "t_5deg": result.t_5deg, "t_0.1deg": result.t_01deg,
               "jumps": result.jumps, "peak_input": result.peak_input}
-    _write_outputs(args, {k: np.where(np.isfinite(v), v, -1) for k, v in arrays.items()}, stats, title,
+    write_outputs(args, {k: np.where(np.isfinite(v), v, -1) for k, v in arrays.items()}, stats,
                    lambda p: plot_histograms(result, p, title))
     return 0 if stats["fraction_converged"] == 1.0 else 1
 

@@ -1,21 +1,32 @@
-"""Figures of simulation results (matplotlib, Agg backend: no display needed)."""
+"""Figures of simulation results (matplotlib, Agg backend: no display needed).
+
+matplotlib is imported on first use only, so the CLI and the daemon start without it.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
+from types import ModuleType
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 
 from .run import BatchResult
 
 
+def pyplot() -> ModuleType:
+    """``matplotlib.pyplot`` on the Agg backend."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def plot_trace(trace: dict[str, np.ndarray], path: str | Path, title: str = "") -> None:
     """Error (log scale), chart q(t) and |input| of one run on one figure."""
     t = trace["t"]
+    plt = pyplot()
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 7))
     axes[0].semilogy(t, np.maximum(trace["error_deg"], 1e-9))
     axes[0].axhline(5.0, color="grey", lw=0.5, ls="--")
@@ -35,6 +46,7 @@ def plot_trace(trace: dict[str, np.ndarray], path: str | Path, title: str = "") 
 
 def plot_histograms(result: BatchResult, path: str | Path, title: str = "") -> None:
     """Histograms of the settling times (5 and 0.1 deg), the final errors and the jump counts."""
+    plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.8))
     for data, label in ((result.t_5deg, "t to 5 deg"), (result.t_01deg, "t to 0.1 deg")):
         finite = data[np.isfinite(data)]

@@ -56,7 +56,7 @@ def simulate_quadrotor(args: argparse.Namespace) -> int:
     if scenario not in QUADROTOR_SCENARIOS:
         raise ValueError(f"unknown quadrotor scenario {scenario!r}: expected one of {QUADROTOR_SCENARIOS}")
     reference = _reference(scenario)
-    controller = make_controller("so2", args.law, **commands._gains(args))
+    controller = make_controller("so2", args.law, **commands.gains_from_args(args))
     plant = Quadrotor(mass=args.mass, gravity=args.gravity)
     loop = quad_sim.QuadrotorLoop(plant, controller, PositionController(mass=args.mass, gravity=args.gravity),
                                   reference)
@@ -83,7 +83,7 @@ def simulate_quadrotor(args: argparse.Namespace) -> int:
     arrays["w_b"] = trace["w_b"]
     inputs = {"thrust T [N]": trace["thrust"], "tilt [deg]": trace["tilt_deg"],
               "|w_bar|, |w_b| [rad/s]": np.stack((np.abs(trace["w_bar"]), np.linalg.norm(trace["w_b"], axis=-1)), 1)}
-    commands._write_outputs(args, arrays, result, title, lambda p: plot_vehicle_trace(
+    commands.write_outputs(args, arrays, result, lambda p: plot_vehicle_trace(
         trace, p, title, "heading error", inputs, reference_path=ref_path, z_label="z [m] (down)"))
     return 0
 
@@ -112,8 +112,8 @@ def simulate_se3(args: argparse.Namespace) -> int:
     noise = args.noise if args.noise is not None else (DEFAULT_NOISE if scenario == "noisy" else 0.0)
     trajectory = (lm_sim.PoseTrajectory(yaw_rate=0.0, roll_amp=0.0, radius=0.0, heave=0.0)
                   if scenario == "fixed-target" else lm_sim.PoseTrajectory())
-    loop = _landmark_loop(args.law, args.atlas, commands._gains(args), noise, args.seed, trajectory)
-    Re0 = commands._so3_initial(args)
+    loop = _landmark_loop(args.law, args.atlas, commands.gains_from_args(args), noise, args.seed, trajectory)
+    Re0 = commands.initial_attitude(args)
     Me0 = se3.compose(Re0, np.asarray(args.offset or (8.0, -6.0, 4.0), dtype=float))[None]
     config = SolverConfig(dt=commands.step_size(args), duration=args.duration)
     arc, rec = _run_landmarks(loop, Me0, config, trace=True)
@@ -133,7 +133,7 @@ def simulate_se3(args: argparse.Namespace) -> int:
                                     "body_rate", "body_speed")}
     inputs = {"|u| (law)": trace["input_norm"], "|w_b| [rad/s]": trace["body_rate"],
               "|v_b| [m/s]": trace["body_speed"]}
-    commands._write_outputs(args, arrays, result, title, lambda p: plot_vehicle_trace(
+    commands.write_outputs(args, arrays, result, lambda p: plot_vehicle_trace(
         trace, p, title, "attitude error", inputs, reference_path=ref_path))
     return 0
 
@@ -162,7 +162,7 @@ def montecarlo_se3(args: argparse.Namespace) -> int:
         raise SystemExit("error: --samples must be at least 13 (the hard set has 13 special axes)")
     Me0 = lm_sim.initial_errors(args.samples, np.random.default_rng(args.seed), args.max_offset, args.pi_fraction)
     config = SolverConfig(dt=commands.step_size(args), duration=args.duration)
-    task = LandmarkTask(args.law, args.atlas, commands._gains(args), config, args.noise or 0.0)
+    task = LandmarkTask(args.law, args.atlas, commands.gains_from_args(args), config, args.noise or 0.0)
     if args.workers > 1:
         with ProcessPoolExecutor(args.workers) as pool:
             result = run_montecarlo(task, Me0, pool, chunk_size=args.chunk, seed=args.seed)
@@ -175,7 +175,7 @@ def montecarlo_se3(args: argparse.Namespace) -> int:
     arrays = {"final_error_deg": result.final_error_deg, "final_position_error_m": result.final_position_error,
               "t_5deg": result.t_5deg, "t_0.1deg": result.t_01deg, "jumps": result.jumps,
               "peak_input": result.peak_input}
-    commands._write_outputs(args, {k: np.where(np.isfinite(v), v, -1) for k, v in arrays.items()}, stats, title,
+    commands.write_outputs(args, {k: np.where(np.isfinite(v), v, -1) for k, v in arrays.items()}, stats,
                             lambda p: plot_histograms(result, p, title))
     ok = stats["fraction_converged"] == 1.0 and stats["worst_final_position_error_m"] < CONVERGED_POSITION
     return 0 if ok else 1

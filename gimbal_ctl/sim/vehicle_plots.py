@@ -4,11 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+
+from .plots import pyplot
 
 MAX_POINTS = 2000
 
@@ -24,6 +22,7 @@ def plot_vehicle_trace(trace: dict[str, np.ndarray], path: str | Path, title: st
     q_t, q = trace["t"], trace["q"]
     trace = {key: trace[key][::k] for key in ("t", "position", "error_deg", "position_error")}
     t = trace["t"]
+    plt = pyplot()
     fig = plt.figure(figsize=(13, 8))
     ax3 = fig.add_subplot(1, 2, 1, projection="3d")
     p = trace["position"]
