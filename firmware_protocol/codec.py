@@ -210,11 +210,11 @@ def decode(frame: can.Message) -> m.ProtocolMessage:
     if entry is None:
         raise DecodeError(DecodeFailure.UNKNOWN_ID, aid)
     codec, node = entry
+    if codec.cls is m.EStop:  # obeyed whatever the frame's length or type
+        return m.EStop()
     layout = codec.layout
     if frame.is_remote_frame or frame.is_fd:
         raise DecodeError(DecodeFailure.FRAME_TYPE, aid, "remote/FD frames are not used; send zero-length requests")
-    if codec.cls is m.EStop:
-        return m.EStop()
     data = frame.data
     if len(data) != layout.length:
         if not data and layout.requestable:

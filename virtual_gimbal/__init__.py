@@ -1,0 +1,1 @@
+"""Emulator of the gimbal's three motor controllers and of its motion (see README.md)."""

@@ -21,6 +21,7 @@ import can
 import numpy as np
 
 import firmware_protocol as fp
+from firmware_protocol.layout import LAYOUTS
 from virtual_gimbal.faults import MOTOR_FAULT_BITS, FaultInjector, FaultSpec, FaultType, StateEvent
 from virtual_gimbal.firmware import AxisConfig, AxisFirmware
 from virtual_gimbal.plants.gimbal import AXIS_NAMES, Joint, JointConfig, attitude
@@ -263,8 +264,9 @@ class GimbalEmulator:
                 return
             self.stats.rx_malformed[err.reason.value] += 1
             located = fp.message_kind(frame.arbitration_id)
-            for axis in self._addressed(located[0], located[1]) if located else ():
-                axis.count_malformed()
+            if located and not LAYOUTS[located[0].value].requestable:  # a broken command to our nodes
+                for axis in self._addressed(*located):
+                    axis.count_malformed()
             return
         targets = self._targets(msg)
         if not targets:

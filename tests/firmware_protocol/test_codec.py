@@ -150,8 +150,9 @@ def test_requests_are_zero_length_and_only_for_axis_messages() -> None:
         fp.encode_request(fp.Kind.RATE_COMMAND, 1)
 
 
-def test_estop_is_obeyed_whatever_its_length() -> None:
+def test_estop_is_obeyed_whatever_its_length_or_type() -> None:
     assert fp.decode(can.Message(arbitration_id=0, data=b"\x12\x34", is_extended_id=False)) == fp.EStop()
+    assert fp.decode(can.Message(arbitration_id=0, is_remote_frame=True, dlc=2, is_extended_id=False)) == fp.EStop()
 
 
 def test_saturation_wrap_and_nan() -> None:
