@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 import firmware_protocol as fp
+from virtual_gimbal.hub import SocketcandHub
 
 logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
 VIRTUAL_GIMBAL = str(Path(sys.executable).with_name("virtual-gimbal"))
@@ -165,3 +166,29 @@ def test_cantools_monitor_decodes_the_hub_traffic(emulator: Emulator) -> None:
         os.waitpid(pid, 0)
         os.close(fd)
     assert b"Feedback_2" in screen and b"Angle" in screen
+
+
+def test_emulator_joins_an_existing_socketcand_server() -> None:
+    """``--connect``: the emulator is a client of someone else's server (here an in-process hub)."""
+    with SocketcandHub("127.0.0.1", 0, "vcan0") as hub:
+        proc = subprocess.Popen([VIRTUAL_GIMBAL, "--interface", "socketcand", "--channel", "vcan0", "--connect",
+                                 f"{hub.address[0]}:{hub.address[1]}", "--nodes", "4", "5", "6"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            heartbeats, end = set(), time.monotonic() + 20
+            while len(heartbeats) < 3 and time.monotonic() < end:
+                frame = hub.bus().recv(0.1)
+                if frame is not None and isinstance(msg := fp.decode(frame), fp.Heartbeat):
+                    heartbeats.add(msg.node)
+            assert heartbeats == {4, 5, 6}
+            hub.bus().send(fp.encode_request(fp.Kind.VERSION, 5))
+            versions, end = [], time.monotonic() + 10
+            while not versions and time.monotonic() < end:
+                frame = hub.bus().recv(0.1)
+                if frame is not None and isinstance(msg := fp.decode(frame), fp.Version) and msg.node == 5:
+                    versions.append(msg)
+            assert versions
+        finally:
+            proc.send_signal(signal.SIGTERM)
+            proc.communicate(timeout=10)
+        assert proc.returncode == 0
