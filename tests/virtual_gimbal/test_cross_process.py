@@ -19,6 +19,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from vg_harness import collect, decoded
 
 import firmware_protocol as fp
 from virtual_gimbal.hub import SocketcandHub
@@ -52,51 +53,32 @@ def emulator(tmp_path: Path) -> Iterator[Emulator]:
         proc.wait(10)
 
 
-def _decode(frames: list[can.Message]) -> list[tuple[float, fp.ProtocolMessage]]:
-    out = []
-    for frame in frames:
-        try:
-            out.append((frame.timestamp, fp.decode(frame)))
-        except fp.DecodeError:
-            continue
-    return out
-
-
-def _drain(bus: can.BusABC, seconds: float) -> list[can.Message]:
-    frames, end = [], time.monotonic() + seconds
-    while (left := end - time.monotonic()) > 0:
-        frame = bus.recv(min(left, 0.02))
-        if frame is not None:
-            frames.append(frame)
-    return frames
-
-
 def test_enable_rate_angle_and_watchdog_across_processes(emulator: Emulator) -> None:
     bus, observer = emulator.client(), emulator.client()
     try:
-        _drain(bus, 0.3)  # boot
+        collect(bus, 0.3)  # boot
         bus.send(fp.encode_axis_command(0, fp.Command.ENABLE, 0))
         counter, frames = fp.RollingCounter(), []
         end = time.monotonic() + 1.2
         while time.monotonic() < end:
             bus.send(fp.encode_rate_command((0.0, 0.0, 0.8), counter.next()))
             last_command = time.time()
-            frames += _drain(bus, 0.01)
-        frames += _drain(bus, 0.8)
-        decoded = _decode(frames)
-        moving = [(t, m.angle) for t, m in decoded if isinstance(m, fp.Feedback) and m.node == 3
+            frames += collect(bus, 0.01)
+        frames += collect(bus, 0.8)
+        messages = decoded(frames, object)
+        moving = [(t, m.angle) for t, m in messages if isinstance(m, fp.Feedback) and m.node == 3
                   and last_command - 0.8 < t < last_command - 0.05]
         t, angle = np.array(moving).T
         assert np.polyfit(t, angle, 1)[0] == pytest.approx(0.8, rel=0.05)  # the angle moves at the rate
         assert angle[0] > 0.5  # from --initial-euler
-        watchdog = [t for t, m in decoded if isinstance(m, fp.Heartbeat) and m.node == 3
+        watchdog = [t for t, m in messages if isinstance(m, fp.Heartbeat) and m.node == 3
                     and m.state is fp.AxisState.FAULT and m.faults & fp.Fault.WATCHDOG]
         assert watchdog and 0.3 - 0.03 <= watchdog[0] - last_command <= 0.3 + 0.3
         # Another client saw this client's commands (hub fan-out) and the emulator's frames.
-        seen = _decode(_drain(observer, 0.2))
+        seen = decoded(collect(observer, 0.2), object)
         assert any(isinstance(m, fp.RateCommand) for _, m in seen) and any(isinstance(m, fp.Feedback) for _, m in seen)
         # The true state (state file) agrees with the feedback up to encoder quantisation: the joint is at rest.
-        final = [m for _, m in decoded if isinstance(m, fp.Feedback) and m.node == 3][-1]
+        final = [m for _, m in messages if isinstance(m, fp.Feedback) and m.node == 3][-1]
         state = json.loads(emulator.state_file.read_text())
         assert state["states"]["3"] == "FAULT"
         assert state["joint_angles"][2] == pytest.approx(final.angle, abs=2 * np.pi / 2**17)
@@ -112,19 +94,19 @@ def test_enable_rate_angle_and_watchdog_across_processes(emulator: Emulator) -> 
 def test_random_frame_flood_through_the_hub(emulator: Emulator) -> None:
     bus = emulator.client()
     try:
-        _drain(bus, 0.3)
+        collect(bus, 0.3)
         rng = random.Random(9)
         for _ in range(10_000):
             ext = rng.random() < 0.1
             bus.send(can.Message(arbitration_id=rng.getrandbits(29 if ext else 11), is_extended_id=ext,
                                  data=rng.randbytes(rng.randint(0, 8))))
-        _drain(bus, 0.3)
+        collect(bus, 0.3)
         bus.send(fp.encode_request(fp.Kind.VERSION, 2))  # answered once the flood is worked off
         replies, end = [], time.monotonic() + 10
         while not replies and time.monotonic() < end:
-            replies = [m for _, m in _decode(_drain(bus, 0.1)) if isinstance(m, fp.Version) and m.node == 2]
+            replies = [m for _, m in decoded(collect(bus, 0.1), fp.Version, 2)]
         assert replies and replies[0].protocol_hash == fp.PROTOCOL_HASH
-        heartbeats = [m.counter for _, m in _decode(_drain(bus, 0.3)) if isinstance(m, fp.Heartbeat) and m.node == 1]
+        heartbeats = [m.counter for _, m in decoded(collect(bus, 0.3), fp.Heartbeat, 1)]
         assert len(heartbeats) >= 3  # still alive and cyclic
     finally:
         bus.shutdown()

@@ -14,6 +14,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from vg_harness import collect, decoded
 
 import firmware_protocol as fp
 from virtual_gimbal.emulator import EmulatorConfig
@@ -30,24 +31,6 @@ def buses() -> Iterator[tuple[can.BusABC, can.BusABC]]:
     emulator_bus.shutdown()
 
 
-def _collect(bus: can.BusABC, seconds: float) -> list[can.Message]:
-    frames, end = [], time.monotonic() + seconds
-    while (left := end - time.monotonic()) > 0:
-        frame = bus.recv(min(left, 0.05))
-        if frame is not None:
-            frames.append(frame)
-    return frames
-
-
-def _decode_all(frames: list[can.Message], cls: type, node: int) -> list[tuple[float, object]]:
-    out = []
-    for frame in frames:
-        msg = fp.decode(frame)
-        if isinstance(msg, cls) and msg.node == node:
-            out.append((frame.timestamp, msg))
-    return out
-
-
 def test_enable_command_and_watchdog_in_real_time(buses: tuple[can.BusABC, can.BusABC]) -> None:
     emulator_bus, client = buses
     config = EmulatorConfig.default(watchdog_timeout=0.3, boot_time=0.05)
@@ -59,18 +42,18 @@ def test_enable_command_and_watchdog_in_real_time(buses: tuple[can.BusABC, can.B
         while time.monotonic() < end:
             client.send(fp.encode_rate_command((0.5, 0.0, 0.0), counter.next()))
             last_command = time.time()
-            frames += _collect(client, 0.01)
-        frames += _collect(client, 0.8)
+            frames += collect(client, 0.01)
+        frames += collect(client, 0.8)
         # The angle moves at the commanded rate: angle increment per feedback period (the emulator's clock,
         # immune to scheduling delays of this test process).
-        feedback = [fb for t, fb in _decode_all(frames, fp.Feedback, 1) if t < last_command - 0.05]
+        feedback = [fb for t, fb in decoded(frames, fp.Feedback, 1) if t < last_command - 0.05]
         k = np.cumsum([0] + [(b.counter - a.counter) % 256 for a, b in itertools.pairwise(feedback)])
         angles, moving = np.array([fb.angle for fb in feedback]), slice(len(feedback) // 3, None)
         assert np.polyfit(k[moving] / 500.0, angles[moving], 1)[0] == pytest.approx(0.5, rel=0.01)
-        faults = [t for t, hb in _decode_all(frames, fp.Heartbeat, 1) if hb.faults & fp.Fault.WATCHDOG]
+        faults = [t for t, hb in decoded(frames, fp.Heartbeat, 1) if hb.faults & fp.Fault.WATCHDOG]
         assert faults and 0.3 - 0.02 <= faults[0] - last_command <= 0.3 + 0.3
         state = runner.snapshot()
-        last_fb = _decode_all(frames, fp.Feedback, 1)[-1][1]
+        last_fb = decoded(frames, fp.Feedback, 1)[-1][1]
         assert state["states"]["1"] == "FAULT"
         assert state["joint_angles"][0] == pytest.approx(last_fb.angle, abs=2 * np.pi / 2**17)  # up to the encoder
 
@@ -86,9 +69,9 @@ def test_feedback_rate_in_real_time_within_1_percent(buses: tuple[can.BusABC, ca
     emulator_bus, client = buses
     with start_emulator(emulator_bus, EmulatorConfig.default(feedback_hz=500.0, boot_time=0.05), max_backlog=1.0):
         time.sleep(0.1)
-        frames = _collect(client, 2.0)
+        frames = collect(client, 2.0)
     for node in (1, 2, 3):
-        feedback = _decode_all(frames, fp.Feedback, node)
+        feedback = decoded(frames, fp.Feedback, node)
         k = np.cumsum([0] + [(b.counter - a.counter) % 256 for (_, a), (_, b) in itertools.pairwise(feedback)])
         offset = np.array([t for t, _ in feedback]) - k / 500.0
         quarter = len(offset) // 4

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 
 import can
@@ -56,3 +57,13 @@ def decoded(frames: Sequence[can.Message], cls: type, node: int | None = None) -
         if isinstance(msg, cls) and (node is None or msg.node == node):
             result.append((frame.timestamp, msg))
     return result
+
+
+def collect(bus: can.BusABC, seconds: float) -> list[can.Message]:
+    """Every frame received on ``bus`` during the next ``seconds``."""
+    frames, end = [], time.monotonic() + seconds
+    while (left := end - time.monotonic()) > 0:
+        frame = bus.recv(min(left, 0.02))
+        if frame is not None:
+            frames.append(frame)
+    return frames
