@@ -9,7 +9,7 @@ transport that is slow to connect never stalls the control loop.
 socketcand (python-can 4.6.1 client defects, see the field notes): when no server listens, its constructor
 spins a CPU for 10 s; so before each attempt the adapter probes ``host:port`` with a plain TCP connect
 (0.5 s timeout) and only then builds the bus, keeping CPU bounded. A dead server is not detected by the
-client (``recv`` returns None); the loop reports silence with :meth:`reconnect`. Its per-frame warnings are
+client (``recv`` returns None); the loop reports silence with :meth:`lost`. Its per-frame warnings are
 silenced.
 """
 
@@ -102,15 +102,14 @@ class BusAdapter:
         return True
 
     def lost(self, reason: str) -> None:
-        """Drop the current bus (if any) and let the connector reopen it."""
+        """Drop the current bus (if any) and let the connector reopen it: after a transport error, or when
+        the loop sees no frame for ``timeouts.bus_silence`` (a dead socketcand server is silent, not an error)."""
         bus, self._bus = self._bus, None
         self.last_error = reason
         if bus is not None:
             log.warning("bus %s %s lost: %s; reconnecting", self.config.interface, self.config.channel, reason)
             _shutdown(bus)
             self._wanted.set()
-
-    reconnect = lost
 
     def close(self) -> None:
         """Stop the connector and shut the bus down."""

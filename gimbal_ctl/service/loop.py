@@ -22,7 +22,8 @@ States and transitions::
 A fault or an e-stop drops the reference: a later enable holds the attitude found then.
 
 Entering fault or stopped commands zero on every axis and disables (or e-stops) it. WATCHDOG=1 is sent every
-``watchdog_interval`` except in fault. ``stop`` of the loop (SIGTERM): zero, disable every axis, return.
+``watchdog_interval`` except in fault. ``stop`` of the loop (SIGTERM): zero, disable every axis, wait (at most
+0.5 s) for their heartbeats to confirm, return.
 """
 
 from __future__ import annotations
@@ -50,7 +51,8 @@ from .sdnotify import Notifier
 from .timing import LatencyStats, Ticker
 
 log = logging.getLogger("gimbal_ctl.loop")
-ENABLE_RESEND = 0.05  # s between ClearFaults/Enable retries while enabling
+ENABLE_RESEND = 0.05  # s between ClearFaults/Enable (or, at stop, Disable) retries
+STOP_CONFIRM_TIMEOUT = 0.5  # s: at stop, wait this long at most for every axis to report it is disabled
 
 
 class Mode(str, Enum):
@@ -134,7 +136,30 @@ class ControlLoop:
             self.ticker.done()
         self.notifier.stopping()
         self._zero_and_disable()
-        log.info("stopped: zero commanded and every axis disabled")
+        pending = self._confirm_disabled(STOP_CONFIRM_TIMEOUT)
+        if pending:
+            log.warning("stopped: zero commanded and disable sent, but %s did not confirm within %g s (their own "
+                        "watchdog stops them)", ", ".join(pending), STOP_CONFIRM_TIMEOUT)
+        else:
+            log.info("stopped: zero commanded and every axis disabled")
+
+    def _confirm_disabled(self, timeout: float) -> list[str]:
+        """Wait (bounded) for heartbeats showing no axis ENABLED, resending Disable every ENABLE_RESEND s;
+        returns the axes still ENABLED. Also keeps the transport drained, so closing it loses nothing."""
+        end = time.monotonic() + timeout
+        t_resend = time.monotonic()
+        while self.adapter.connected:
+            while (frame := self.adapter.recv_nowait()) is not None:
+                self.feedback.handle(frame, time.monotonic())
+            pending = [a.name for a in self.feedback.axes if a.state is fp.AxisState.ENABLED]
+            now = time.monotonic()
+            if not pending or now > end:
+                return pending
+            if now - t_resend > ENABLE_RESEND:
+                t_resend = now
+                self._zero_and_disable()
+            time.sleep(0.002)
+        return [a.name for a in self.feedback.axes if a.state is fp.AxisState.ENABLED]
 
     @staticmethod
     def _set_realtime(priority: int) -> None:
@@ -168,7 +193,7 @@ class ControlLoop:
             if self.mode in (Mode.IDLE, Mode.ENABLING, Mode.TRACKING):
                 self._enter_fault(f"bus: {adapter.last_error or 'not connected'}", auto=True)
         elif now - max(self._t_last_rx, adapter.t_connected) > self.config.timeouts.bus_silence:
-            adapter.reconnect(f"no frame received for {self.config.timeouts.bus_silence:g} s")
+            adapter.lost(f"no frame received for {self.config.timeouts.bus_silence:g} s")
         if not self.requests.empty():
             self._serve_requests()
         mode = self.mode

@@ -76,21 +76,25 @@ def test_sigterm_disables_every_axis_and_exits_0_within_1s(stack, tmp_path):
     assert decoded.count("AxisCommand_3(") >= 2  # enable, and the disable at SIGTERM
 
 
-def test_emulator_killed_and_restarted(stack):
+def test_emulator_not_up_yet_then_killed_and_restarted(stack):
+    # the daemon first: no socketcand server yet, reconnecting with backoff and bounded CPU
+    stack.start_daemon(wait_mode="starting")
+    cpu0, t0 = cpu_seconds(stack.daemon.pid), time.monotonic()
+    time.sleep(1.5)
+    cpu = (cpu_seconds(stack.daemon.pid) - cpu0) / (time.monotonic() - t0)
+    s = stack.status()
+    assert not s["bus"]["connected"] and "connect failed" in s["bus"]["last_error"]
+    assert cpu < 0.5, f"daemon used {cpu:.0%} of a CPU while no server was up"
     stack.start_emulator()
-    stack.start_daemon()
+    stack.wait_mode("idle", 30)
     stack.cli("setpoint", "--euler", "10", "5", "30")
     wait_for(lambda: stack.status()["mode"] == "tracking", 20, "tracking")
-    stack.kill_emulator()
+    stack.kill_emulator()  # the server dies under a running loop
     s = stack.wait_mode("fault", 10)
     assert s["fault_recovery"] == "automatic" and ("no valid feedback" in s["fault"] or "bus" in s["fault"])
     out = stack.cli("setpoint", "--euler", "0", "0", "0", check=False)
     assert out.returncode == 1 and "refused in mode fault" in out.stderr
     wait_for(lambda: not stack.status()["bus"]["connected"], 10, "the dead transport noticed")
-    cpu0, t0 = cpu_seconds(stack.daemon.pid), time.monotonic()
-    time.sleep(2.0)  # reconnecting with backoff while nothing listens
-    cpu = (cpu_seconds(stack.daemon.pid) - cpu0) / (time.monotonic() - t0)
-    assert cpu < 0.5, f"daemon used {cpu:.0%} of a CPU while the emulator was down"
     assert stack.daemon.poll() is None
     stack.start_emulator()
     s = stack.wait_mode("idle", 30)  # documented: transport faults recover automatically, motors stay disabled
