@@ -109,19 +109,19 @@ def _track(args: argparse.Namespace) -> int:
 
 
 def _status(args: argparse.Namespace) -> int:
-    while True:
-        reply = _call(args, {"cmd": "status"})
-        if reply is None:
-            return args.exit_code
-        print(json.dumps(reply["status"]) if args.json else format_status(reply["status"]), flush=True)
-        if args.watch is None:
-            return 0
-        try:
+    try:
+        while True:
+            reply = _call(args, {"cmd": "status"})
+            if reply is None:
+                return args.exit_code
+            print(json.dumps(reply["status"]) if args.json else format_status(reply["status"]), flush=True)
+            if args.watch is None:
+                return 0
             time.sleep(args.watch)
-        except KeyboardInterrupt:
-            return 0
-        if not args.json:
-            print()
+            if not args.json:
+                print()
+    except KeyboardInterrupt:  # the way to end --watch
+        return 0
 
 
 def _simple(args: argparse.Namespace) -> int:

@@ -28,19 +28,25 @@ log = logging.getLogger("gimbal_ctl.daemon")
 REPLY_TIMEOUT = 2.0  # s the socket thread waits for the loop to act on a request
 
 
-def make_handler(loop: ControlLoop) -> Any:
-    """The control-socket request handler: validate, then answer status or queue the request to the loop."""
+class Api:
+    """The control-socket request handler: validate, then answer status or queue the request to the loop.
+    ``server`` (set once it exists) adds its own counters to the status."""
 
-    def handle(obj: Any) -> dict[str, Any]:
+    def __init__(self, loop: ControlLoop) -> None:
+        self.loop = loop
+        self.server: ControlServer | None = None
+
+    def __call__(self, obj: Any) -> dict[str, Any]:
         try:
-            request = parse_request(obj, loop.config.loop.period)
+            request = parse_request(obj, self.loop.config.loop.period)
         except RequestError as exc:
             return {"ok": False, "error": str(exc)}
         if request == "status":
-            return {"ok": True, "status": loop.status()}
-        return submit(loop, request)  # type: ignore[arg-type]
-
-    return handle
+            status = self.loop.status()
+            if self.server is not None:
+                status["control_socket"] = self.server.stats()
+            return {"ok": True, "status": status}
+        return submit(self.loop, request)  # type: ignore[arg-type]
 
 
 def submit(loop: ControlLoop, request: Any) -> dict[str, Any]:
@@ -92,12 +98,13 @@ def serve(config_path: str, record: str | None = None) -> int:
                          on_frame_received=recorder.received if recorder else None)
     notifier = Notifier.from_environment()
     loop = ControlLoop(config, adapter, notifier)
+    api = Api(loop)
     try:
-        server = ControlServer(config.control.socket, config.control.group, config.control.max_request_bytes,
-                               make_handler(loop))
+        server = ControlServer(config.control.socket, config.control.group, config.control.max_request_bytes, api)
     except ControlSocketError as exc:
         log.error("%s: %s", config.path, exc)
         return 2
+    api.server = server
     reloader = _Reloader(config_path, loop, notifier)
     signal.signal(signal.SIGTERM, lambda *_: loop.request_stop())
     signal.signal(signal.SIGINT, lambda *_: loop.request_stop())

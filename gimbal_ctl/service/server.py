@@ -120,6 +120,11 @@ class ControlServer:
         sock.setblocking(False)
         return sock
 
+    def stats(self) -> dict[str, int]:
+        """Counters for the status reply: requests (lines), error replies, refused peers, open connections."""
+        return {"requests": self.requests, "errors": self.errors, "refused_peers": self.refused_peers,
+                "clients": len(self._sel.get_map()) - 2}
+
     def start(self) -> None:
         self._thread.start()
         log.info("control socket %s (mode 0660, gid %d)", self.path, self.group_gid)

@@ -5,11 +5,13 @@ import json
 import os
 import random
 import shutil
+import signal
 import socket
 import subprocess
 import tempfile
 
 import pytest
+from conftest import GIMBAL_CTL
 
 NOBODY_PYTHON = "/usr/bin/python3"
 GARBAGE = [b"not json", b"{", b"[]", b"null", b"42", b'"status"', b"\xff\xfe\xfd", b'{"cmd": 1}', b'{"cmd": "fly"}',
@@ -58,7 +60,9 @@ def test_ten_thousand_malformed_requests_and_foreign_peers(stack, world_dir):
         c.sendall(rng.randbytes(300))
         c.close()
     assert stack.daemon.poll() is None
-    assert stack.status()["mode"] == "starting"
+    status = stack.status()
+    assert status["mode"] == "starting"
+    assert status["control_socket"]["errors"] >= len(requests) + 1
 
     if os.geteuid() != 0:
         pytest.skip("needs root to run a client as the user nobody")
@@ -95,6 +99,11 @@ def test_cli_errors_and_exit_codes(stack, tmp_path):
     out = stack.cli("status", "--json")
     assert json.loads(out.stdout)["mode"] == "starting"
     assert "mode        starting" in stack.cli("status").stdout
+    watch = subprocess.Popen([GIMBAL_CTL, "status", "--json", "--watch", "0.1"], env=stack.env,
+                             stdout=subprocess.PIPE, text=True)
+    seen = [json.loads(watch.stdout.readline())["uptime_s"] for _ in range(3)]
+    watch.send_signal(signal.SIGINT)
+    assert watch.wait(10) == 0 and seen[0] < seen[1] < seen[2]
     bad_config = tmp_path / "bad-config.yaml"
     bad_config.write_text("loop: {rate_hz: 5000}\n")
     out = stack.cli("serve", "--config", str(bad_config), check=False)
