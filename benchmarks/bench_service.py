@@ -60,12 +60,16 @@ def run(rate: float, duration: float, tmp: Path, priority: int) -> dict:
     config = tmp / f"bench-{int(rate)}.yaml"
     config.write_text(f"bus: {{interface: socketcand, channel: vcan0, options: {{host: 127.0.0.1, port: {port}}}}}\n"
                       f"loop: {{rate_hz: {rate}, realtime_priority: {priority}}}\n"
+                      # the emulator (Python, shared CPU) sometimes stalls 50-150 ms; keep tracking through it
+                      "timeouts: {feedback: 0.25, heartbeat: 1.0}\nlimits: {device_watchdog: 0.5}\n"
                       f"control: {{socket: {sock}, group: root}}\n")
     chrt = ["chrt", "--fifo", str(priority)] if priority else []  # the emulator stands in for hardware
     emulator = subprocess.Popen([*chrt, sys.executable, "-m", "virtual_gimbal.cli", "--interface", "socketcand",
                                  "--channel", "vcan0", "--serve", f"127.0.0.1:{port}", "--feedback-hz", str(rate),
-                                 "--log-level", "WARNING"], stdout=subprocess.PIPE, text=True)
+                                 "--log-level", "INFO"], stdout=subprocess.PIPE, text=True,
+                                stderr=open(tmp / f"emulator-{int(rate)}.log", "w"))  # noqa: SIM115
     daemon = None
+    result: dict = {}
     try:
         assert "serving socketcand" in emulator.stdout.readline()  # type: ignore[union-attr]
         daemon = subprocess.Popen([sys.executable, "-m", "gimbal_ctl.cli", "serve", "--config", str(config)],
@@ -82,14 +86,17 @@ def run(rate: float, duration: float, tmp: Path, priority: int) -> dict:
         faults = [line for line in (tmp / f"daemon-{int(rate)}.log").read_text().splitlines() if "-> fault" in line]
         cycles = after["loop"]["cycles"] - before["loop"]["cycles"]
         misses = after["loop"]["deadline_misses"] - before["loop"]["deadline_misses"]
-        return {"rate": rate, "seconds": elapsed, "cycles": cycles, "misses": misses,
+        result.update({"rate": rate, "seconds": elapsed, "cycles": cycles, "misses": misses,
                 "lat": after["loop"]["latency_us"], "wake": after["loop"]["wake_late_us"],
-                "cpu_daemon": cpu_d, "cpu_emulator": cpu_e, "faults": faults, "error_deg": after["error_deg"]}
+                "cpu_daemon": cpu_d, "cpu_emulator": cpu_e, "faults": faults, "error_deg": after["error_deg"]})
     finally:
         for proc in (daemon, emulator):
             if proc is not None and proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
                 proc.wait(10)
+        result["emulator"] = next((line.split("INFO ", 1)[1] for line in (tmp / f"emulator-{int(rate)}.log")
+                                   .read_text().splitlines() if "schedule:" in line), "")
+    return result
 
 
 def main() -> int:
@@ -109,6 +116,7 @@ def main() -> int:
         print(f"{r['rate']:>6g} {r['seconds']:>5.1f} {r['cycles']:>7} {r['misses']:>7} "
               f"{100 * r['misses'] / max(r['cycles'], 1):>6.3f}% {lat['p50']:>8} {lat['p99']:>7} {lat['p99.9']:>7} "
               f"{lat['max']:>8} {wake['p99']:>8} {100 * r['cpu_daemon']:>9.1f}% {100 * r['cpu_emulator']:>8.1f}%")
+        print(f"       emulator {r['emulator']}")
         for line in r["faults"]:
             print(f"       fault during the run: {line}")
     return 0

@@ -9,6 +9,7 @@ a configuration or control-socket error.
 
 from __future__ import annotations
 
+import gc
 import logging
 import signal
 import sys
@@ -110,6 +111,7 @@ def serve(config_path: str, record: str | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: loop.request_stop())
     signal.signal(signal.SIGHUP, lambda *_: reloader.wanted.set())
     sys.setswitchinterval(1e-4)  # the loop gets the GIL back promptly from the socket and bus threads
+    gc.freeze()  # the start-up heap (numpy, scipy, cantools: ~60k objects) leaves the collector: no 10 ms pauses
     server.start()
     log.info("serving %s %s at %g Hz, nodes %s, config %s", config.bus.interface, config.bus.channel,
              config.loop.rate_hz, {a.name: a.node for a in config.axes}, config.path)

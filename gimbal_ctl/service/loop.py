@@ -455,7 +455,7 @@ class ControlLoop:
             "chart_q": tracker.q,
             "jumps": tracker.jumps,
             "motor_rates": np.round(self.rates, 5).tolist(),
-            "gimbal_lock": self.gimbal_lock,
+            "gimbal_lock": bool(near_gimbal_lock(lam, self.config.limits.min_cos)),
             "rate_limited_cycles": self.rate_limited_cycles,
             "axes": axes,
             "loop": {**self.ticker.stats(), "latency_us": self.latency.summary(1e6)},
