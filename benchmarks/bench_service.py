@@ -5,7 +5,8 @@ cycle has a fresh frame) and ``gimbal-ctl serve`` tracking a constant body rate 
 loop rate the run lasts ``--duration`` s of tracking; the figures come from the daemon's own counters (the
 status command): deadline misses / cycles, and the latency from the receipt of the last feedback frame to
 the command frame sent (a 5 us histogram over every tracking cycle). CPU is utime + stime from /proc of each
-process over the run, in % of one core.
+process over the run, in % of one core. A bare sleep-to-deadline + busy-wait loop at the same rate runs in a
+third process during the same window, counted by the same rule: the machine's own baseline.
 
     python benchmarks/bench_service.py                        # 1 kHz and 500 Hz, 60 s each
     python benchmarks/bench_service.py --rates 1000 --duration 10
@@ -14,6 +15,7 @@ process over the run, in % of one core.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import socket
@@ -26,6 +28,25 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from gimbal_ctl.service.client import ClientError, ControlClient
+
+BASELINE = """
+import json, sys, time
+period, duration, spin = 1.0 / float(sys.argv[1]), float(sys.argv[2]), 250e-6
+t0 = time.monotonic(); k = misses = 0
+while (deadline := t0 + k * period) < t0 + duration:
+    now = time.monotonic()
+    if deadline - spin > now:
+        time.sleep(deadline - spin - now)
+    while time.monotonic() < deadline:
+        pass
+    k += 1
+    behind = time.monotonic() - (t0 + k * period)
+    if behind > 0:
+        skipped = int(behind / period) if behind > period else 0
+        misses += 1 + skipped
+        k += skipped
+print(json.dumps({"cycles": k, "misses": misses}))
+"""
 
 
 def cpu_seconds(pid: int) -> float:
@@ -79,7 +100,8 @@ def run(rate: float, duration: float, tmp: Path, priority: int) -> dict:
             client.request({"cmd": "track", "rate": [0.0, 0.0, 0.5]})
         before = wait_mode(sock, "tracking")
         cpu_d, cpu_e, t0 = cpu_seconds(daemon.pid), cpu_seconds(emulator.pid), time.monotonic()
-        time.sleep(duration)
+        baseline = subprocess.run([*chrt, sys.executable, "-c", BASELINE, str(rate), str(duration)],
+                                  capture_output=True, text=True, check=True)  # same window, same miss rule
         after = status(sock)
         elapsed = time.monotonic() - t0
         cpu_d, cpu_e = (cpu_seconds(daemon.pid) - cpu_d) / elapsed, (cpu_seconds(emulator.pid) - cpu_e) / elapsed
@@ -88,7 +110,8 @@ def run(rate: float, duration: float, tmp: Path, priority: int) -> dict:
         misses = after["loop"]["deadline_misses"] - before["loop"]["deadline_misses"]
         result.update({"rate": rate, "seconds": elapsed, "cycles": cycles, "misses": misses,
                 "lat": after["loop"]["latency_us"], "wake": after["loop"]["wake_late_us"],
-                "cpu_daemon": cpu_d, "cpu_emulator": cpu_e, "faults": faults, "error_deg": after["error_deg"]})
+                "cpu_daemon": cpu_d, "cpu_emulator": cpu_e, "faults": faults, "error_deg": after["error_deg"],
+                       "baseline": json.loads(baseline.stdout)})
     finally:
         for proc in (daemon, emulator):
             if proc is not None and proc.poll() is None:
@@ -116,6 +139,9 @@ def main() -> int:
         print(f"{r['rate']:>6g} {r['seconds']:>5.1f} {r['cycles']:>7} {r['misses']:>7} "
               f"{100 * r['misses'] / max(r['cycles'], 1):>6.3f}% {lat['p50']:>8} {lat['p99']:>7} {lat['p99.9']:>7} "
               f"{lat['max']:>8} {wake['p99']:>8} {100 * r['cpu_daemon']:>9.1f}% {100 * r['cpu_emulator']:>8.1f}%")
+        base = r["baseline"]
+        print(f"       machine baseline (a bare {r['rate']:g} Hz sleep+spin loop, same window, same rule): "
+              f"{base['misses']} misses of {base['cycles']} = {100 * base['misses'] / base['cycles']:.3f}%")
         print(f"       emulator {r['emulator']}")
         for line in r["faults"]:
             print(f"       fault during the run: {line}")
