@@ -177,9 +177,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _table(samples: list[dict[str, Any]]) -> str:
-    rows = [f"{'phase':<20} {'time [s]':>8} {'final true err [deg]':>20} {'max err [deg]':>13} {'jumps':>5} "
-            f"{'peak |rate| [rad/s]':>19} {'modes':<28}",
-            "(true err: emulator state vs Rd; max err: the daemon's own tracking error, after the first 1.5 s)"]
+    rows = [f"{'phase':<20} {'time [s]':>8} {'to 1 deg [s]':>12} {'final true err [deg]':>20} {'max err [deg]':>13} "
+            f"{'jumps':>5} {'peak |rate| [rad/s]':>19} {'modes':<28}",
+            "(true err: emulator state vs Rd; to 1 deg: from the CLI call until the true error < 1 deg; max err: "
+            "the daemon's own tracking error after the first 1.5 s)"]
     for phase in dict.fromkeys(s["phase"] for s in samples):
         part = [s for s in samples if s["phase"] == phase]
         errors = [e for e in map(_true_error_deg, part) if e is not None]
@@ -188,8 +189,10 @@ def _table(samples: list[dict[str, Any]]) -> str:
         rates = max((max(map(abs, s["status"]["motor_rates"])) for s in part), default=0.0)
         modes = "/".join(dict.fromkeys(s["status"]["mode"] for s in part))
         final = f"{errors[-1]:.4f}" if errors else "-"
+        reached = next((p["t"] - part[0]["t"] for p in part if (e := _true_error_deg(p)) is not None and e < 1.0), None)
+        to_1deg = "-" if reached is None else f"{reached:.2f}"
         peak = f"{max(own):.3f}" if own else "-"
-        rows.append(f"{phase:<20} {part[-1]['t'] - part[0]['t']:>8.2f} {final:>20} {peak:>13} "
+        rows.append(f"{phase:<20} {part[-1]['t'] - part[0]['t']:>8.2f} {to_1deg:>12} {final:>20} {peak:>13} "
                     f"{part[-1]['status']['jumps']:>5} {rates:>19.3f} {modes:<28}")
     return "\n".join(rows)
 
