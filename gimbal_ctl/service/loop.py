@@ -122,7 +122,7 @@ class ControlLoop:
         lim = config.limits
         self._signs = np.array([a.sign for a in config.axes])
         self._ranges = [(i, r[0], r[1]) for i, r in enumerate(lim.joint_range) if r is not None]
-        self._t_small = np.zeros(3)
+        self._t_small = np.full(3, time.monotonic())  # stall detection: last time each command was small
 
     # ------------------------------------------------------------------ main loop
     def run(self) -> None:
