@@ -37,8 +37,9 @@ def test_kill_9_motors_stop_by_their_watchdog(stack):
 
     s = wait_for(stopped, 10, "every axis in FAULT with the motor stopped")
     assert all(f & int(fp.Fault.WATCHDOG) for f in s["faults"].values())
-    # the first state-file sample showing the stop (20 ms apart) comes within the 0.1 s watchdog plus slack
-    assert s["wall_time"] - killed_at < 0.1 + 0.3, f"stopped {s['wall_time'] - killed_at:.3f} s after kill -9"
+    # the first state-file sample showing the stop (20 ms apart) comes within the 0.1 s watchdog, plus slack for
+    # the sampling and for the stalls of this shared machine (up to ~0.15 s, see virtual_gimbal/README.md)
+    assert s["wall_time"] - killed_at < 0.1 + 0.4, f"stopped {s['wall_time'] - killed_at:.3f} s after kill -9"
 
 
 def test_sigterm_disables_every_axis_and_exits_0_within_1s(stack, tmp_path):
