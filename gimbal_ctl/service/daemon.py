@@ -93,7 +93,11 @@ def serve(config_path: str, record: str | None = None) -> int:
     except ConfigError as exc:
         log.error("%s", exc)
         return 2
-    recorder = Recorder(record) if record else None
+    try:
+        recorder = Recorder(record) if record else None
+    except (OSError, ValueError) as exc:  # unwritable path, or a suffix python-can has no writer for
+        log.error("--record %s: cannot record there: %s (expected a writable FILE.log)", record, exc)
+        return 2
     adapter = BusAdapter(config.bus, config.timeouts,
                          on_frame_sent=recorder.sent if recorder else None,
                          on_frame_received=recorder.received if recorder else None)

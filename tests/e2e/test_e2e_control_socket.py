@@ -104,6 +104,9 @@ def test_cli_errors_and_exit_codes(stack, tmp_path):
     seen = [json.loads(watch.stdout.readline())["uptime_s"] for _ in range(3)]
     watch.send_signal(signal.SIGINT)
     assert watch.wait(10) == 0 and seen[0] < seen[1] < seen[2]
+    out = stack.cli("serve", "--config", str(stack.tmp / "gimbal-ctl.yaml"), "--record", "/nonexistent/x.log",
+                    check=False)
+    assert out.returncode == 2 and "--record /nonexistent/x.log: cannot record there" in out.stderr
     bad_config = tmp_path / "bad-config.yaml"
     bad_config.write_text("loop: {rate_hz: 5000}\n")
     out = stack.cli("serve", "--config", str(bad_config), check=False)
