@@ -21,23 +21,38 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import so3
+
 DEFAULT_MIN_COS = 0.05  # |cos phi| floor: |phi| <= 87.1 deg is exact
+
+
+def _axis_rotation_basis(axis: int) -> np.ndarray:
+    """``(E1, Ec, Es)`` with ``R(e, a) = E1 + cos(a) Ec + sin(a) Es``: ``e e^T``, ``I - e e^T``, ``S(e)``."""
+    e = np.eye(3)[axis]
+    return np.stack((np.outer(e, e), np.eye(3) - np.outer(e, e), so3.hat(e)))
+
+
+def _rotation_coefficients() -> np.ndarray:
+    """(27, 9): ``vec9(R(lambda)) = m(lambda) @ C`` where m runs over the products ``a_theta a_phi a_psi`` of
+    ``a = (1, cos, sin)`` of each angle, since ``R = Rz(psi) Rx(phi) Ry(theta)`` is affine in each factor."""
+    Y, X, Z = (_axis_rotation_basis(axis) for axis in (1, 0, 2))
+    return np.einsum("kab,jbc,icd->ijkad", Z, X, Y).reshape(27, 9)
+
+
+_R_COEFFICIENTS = _rotation_coefficients()
+
+
+def _one_cos_sin(angles: np.ndarray) -> np.ndarray:
+    """``(1, cos a, sin a)`` of each angle: (..., k) -> (..., k, 3)."""
+    return np.stack((np.ones_like(angles), np.cos(angles), np.sin(angles)), axis=-1)
 
 
 def rotation_from_angles(lam: np.ndarray) -> np.ndarray:
     """R(lambda) of eq. (41), ``lam = [theta, phi, psi]`` with shape (..., 3)."""
     lam = np.asarray(lam, dtype=float)
-    ct, st = np.cos(lam[..., 0]), np.sin(lam[..., 0])
-    cp, sp = np.cos(lam[..., 1]), np.sin(lam[..., 1])
-    cy, sy = np.cos(lam[..., 2]), np.sin(lam[..., 2])
-    return np.stack(
-        (
-            np.stack((cy * ct - sy * sp * st, -sy * cp, cy * st + sy * sp * ct), -1),
-            np.stack((sy * ct + cy * sp * st, cy * cp, sy * st - cy * sp * ct), -1),
-            np.stack((-cp * st, sp, cp * ct), -1),
-        ),
-        -2,
-    )
+    a = _one_cos_sin(lam)
+    m = np.einsum("...i,...j,...k->...ijk", a[..., 0, :], a[..., 1, :], a[..., 2, :])
+    return (m.reshape(lam.shape[:-1] + (27,)) @ _R_COEFFICIENTS).reshape(lam.shape[:-1] + (3, 3))
 
 
 def angles_from_rotation(R: np.ndarray) -> np.ndarray:
@@ -66,12 +81,12 @@ def near_gimbal_lock(lam: np.ndarray, min_cos: float = DEFAULT_MIN_COS) -> np.nd
 
 
 def motor_rates(lam: np.ndarray, w_b: np.ndarray, min_cos: float = DEFAULT_MIN_COS) -> np.ndarray:
-    """``lambda_dot = T(lambda) w_b`` (corrected eq. 42), with ``|cos phi|`` floored at ``min_cos``."""
+    """``lambda_dot = T(lambda) w_b`` (corrected eq. 42), with ``|cos phi|`` floored at ``min_cos`` (sign kept)."""
     lam = np.asarray(lam, dtype=float)
     w_b = np.asarray(w_b, dtype=float)
-    ct, st = np.cos(lam[..., 0]), np.sin(lam[..., 0])
-    cp, sp = np.cos(lam[..., 1]), np.sin(lam[..., 1])
-    cp = np.where(cp < 0.0, np.minimum(cp, -min_cos), np.maximum(cp, min_cos))
-    tp = sp / cp
+    c, s = np.cos(lam[..., :2]), np.sin(lam[..., :2])
+    ct, st, sp = c[..., 0], s[..., 0], s[..., 1]
+    cp = np.copysign(np.maximum(np.abs(c[..., 1]), min_cos), c[..., 1])
     w1, w2, w3 = w_b[..., 0], w_b[..., 1], w_b[..., 2]
-    return np.stack((st * tp * w1 + w2 - ct * tp * w3, ct * w1 + st * w3, (-st * w1 + ct * w3) / cp), -1)
+    d = st * w1 - ct * w3  # theta_dot = tan(phi) d + w2, psi_dot = -d / cos(phi)
+    return np.stack((sp / cp * d + w2, ct * w1 + st * w3, -d / cp), -1)
