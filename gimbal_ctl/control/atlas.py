@@ -37,13 +37,15 @@ def _left_multiplication(a: np.ndarray) -> np.ndarray:
 _CHART_QUATS = np.array([[1.0, 0, 0, 0]] + [[_HALF_SQRT2, *(_HALF_SQRT2 * np.eye(3)[i])] for i in range(3)])
 # (4, 16): p @ _CHART_RIGHT reshaped to (4, 4) gives row q = quat(R_q) * p.
 _CHART_RIGHT = np.concatenate([_left_multiplication(p).T for p in _CHART_QUATS], axis=1)
+# the same with the vector parts negated, (p0, -pv): the Cayley chart -pv/p0 is then one division
+_CAYLEY_RIGHT = _CHART_RIGHT * np.tile([1.0, -1.0, -1.0, -1.0], 4)
 
 
-def chart_quaternions(R: np.ndarray) -> np.ndarray:
+def chart_quaternions(R: np.ndarray, right: np.ndarray = _CHART_RIGHT) -> np.ndarray:
     """Quaternions of ``M_q = R_q R`` for the four SO(3) charts, shape (..., 4, 4) = (..., chart, quaternion),
     each up to a common real factor (``so3.quat_direction``): the charts are invariant under ``p -> c p``."""
     p = so3.quat_direction(R)
-    return (p @ _CHART_RIGHT).reshape(p.shape[:-1] + (4, 4))
+    return (p @ right).reshape(p.shape[:-1] + (4, 4))
 
 
 class Atlas(ABC):
@@ -84,8 +86,8 @@ class CayleyAtlas(Atlas):
 
     @_IGNORE_DIVISION_BY_ZERO
     def coordinates(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        p = chart_quaternions(x)
-        return p[..., 1:] / -p[..., :1], p[..., 0] != 0.0
+        p = chart_quaternions(x, _CAYLEY_RIGHT)  # (p0, -pv) of every chart
+        return p[..., 1:] / p[..., :1], p[..., 0] != 0.0
 
     def jacobian(self, x: np.ndarray, q: np.ndarray, beta: np.ndarray) -> np.ndarray:
         bbT = beta[..., :, None] * beta[..., None, :]

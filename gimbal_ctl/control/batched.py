@@ -10,6 +10,8 @@ import numpy as np
 
 def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a . b`` over the last axis (a plain sum for a few elements, einsum's loop for large batches)."""
+    if a.ndim == 1 and b.ndim == 1:
+        return a @ b
     if a.size <= 16:
         return (a * b).sum(axis=-1)
     return np.einsum("...i,...i->...", a, b)
@@ -29,6 +31,13 @@ def norm(a: np.ndarray) -> np.ndarray:
 def outer(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a b^T`` for vectors (..., m), (..., n)."""
     return a[..., :, None] @ b[..., None, :]
+
+
+def choose(mask: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.where(mask, a, b)``, with a plain branch for a single system (0-d mask)."""
+    if np.ndim(mask) == 0:
+        return a if mask else b
+    return np.where(mask, a, b)
 
 
 def select(values: np.ndarray, index: np.ndarray) -> np.ndarray:

@@ -86,8 +86,8 @@ class HybridController:
         W, beta = self.potentials(x)
         q_new, jumped = synergy.jump(W, np.asarray(q, dtype=np.intp), self.delta)
         u = self.feedback(x, q_new, beta, xi)
-        V = synergy.current(W, q_new) / (self.kx if self.needs_velocity else 1.0)
-        return Step(q_new, u, jumped, V)
+        V = synergy.current(W, q_new)
+        return Step(q_new, u, jumped, V / self.kx if self.needs_velocity else V)
 
     def initial_chart(self, x: np.ndarray) -> np.ndarray:
         """The best chart at x, ``argmin_q W(q, x)`` (a natural q(0))."""

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .batched import dot, select
+from .batched import choose, dot, select
 
 
 def potentials(beta: np.ndarray, in_domain: np.ndarray, beta_identity: np.ndarray) -> np.ndarray:
@@ -63,4 +63,4 @@ def jump(W: np.ndarray, q: np.ndarray, delta: float) -> tuple[np.ndarray, np.nda
     best = best_chart(W)
     W_q, W_best = current(W, q), current(W, best)
     jumped = W_q >= W_best + delta if delta > 0 else W_q > W_best
-    return np.where(jumped, best, q), jumped
+    return choose(jumped, best, q), jumped
