@@ -31,7 +31,7 @@ from gimbal_ctl.service.client import ClientError, ControlClient
 
 BASELINE = """
 import json, sys, time
-period, duration, spin = 1.0 / float(sys.argv[1]), float(sys.argv[2]), 250e-6
+period, duration, spin = 1.0 / float(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3]) * 1e-6
 t0 = time.monotonic(); k = misses = 0
 while (deadline := t0 + k * period) < t0 + duration:
     now = time.monotonic()
@@ -73,14 +73,14 @@ def wait_mode(path: str, mode: str, timeout: float = 30.0) -> dict:
     raise RuntimeError(f"daemon never reached mode {mode}")
 
 
-def run(rate: float, duration: float, tmp: Path, priority: int) -> dict:
+def run(rate: float, duration: float, tmp: Path, priority: int, spin_us: float) -> dict:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     sock = str(tmp / f"control-{int(rate)}.sock")
     config = tmp / f"bench-{int(rate)}.yaml"
     config.write_text(f"bus: {{interface: socketcand, channel: vcan0, options: {{host: 127.0.0.1, port: {port}}}}}\n"
-                      f"loop: {{rate_hz: {rate}, realtime_priority: {priority}}}\n"
+                      f"loop: {{rate_hz: {rate}, realtime_priority: {priority}, spin_us: {spin_us}}}\n"
                       # the emulator (Python, shared CPU) sometimes stalls 50-150 ms; keep tracking through it
                       "timeouts: {feedback: 0.25, heartbeat: 1.0}\nlimits: {device_watchdog: 0.5}\n"
                       f"control: {{socket: {sock}, group: root}}\n")
@@ -100,7 +100,7 @@ def run(rate: float, duration: float, tmp: Path, priority: int) -> dict:
             client.request({"cmd": "track", "rate": [0.0, 0.0, 0.5]})
         before = wait_mode(sock, "tracking")
         cpu_d, cpu_e, t0 = cpu_seconds(daemon.pid), cpu_seconds(emulator.pid), time.monotonic()
-        baseline = subprocess.run([*chrt, sys.executable, "-c", BASELINE, str(rate), str(duration)],
+        baseline = subprocess.run([*chrt, sys.executable, "-c", BASELINE, str(rate), str(duration), str(spin_us)],
                                   capture_output=True, text=True, check=True)  # same window, same miss rule
         after = status(sock)
         elapsed = time.monotonic() - t0
@@ -128,9 +128,12 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=60.0, help="tracking time per rate, s (default 60)")
     parser.add_argument("--realtime", type=int, default=0, metavar="PRIO",
                         help="run the daemon's loop (loop.realtime_priority) and the emulator SCHED_FIFO at PRIO")
+    parser.add_argument("--spin-us", type=float, default=250.0,
+                        help="loop.spin_us, the busy-wait before each deadline (default 250; the period = never sleep)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench-service-") as tmp:
-        results = [run(rate, args.duration, Path(tmp), args.realtime) for rate in args.rates]
+        results = [run(rate, args.duration, Path(tmp), args.realtime, min(args.spin_us, 1e6 / rate))
+                   for rate in args.rates]
     print(f"load average at the end: {Path('/proc/loadavg').read_text().split()[:3]} on {os.cpu_count()} cores")
     print(f"{'rate':>6} {'s':>5} {'cycles':>7} {'misses':>7} {'miss %':>7} {'lat p50':>8} {'p99':>7} {'p99.9':>7} "
           f"{'max':>8} {'wake p99':>8} {'CPU daemon':>10} {'CPU emul.':>9}  (latency, wake in us)")
