@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -59,7 +59,20 @@ class _Cache:
     beta: np.ndarray
 
 
-class ClosedLoop(HybridSystem):
+class ChartSwitching(HybridSystem):
+    """The jump map G shared by the closed loops: only the chart q jumps, to ``argmin_p W(p, x)`` (eqs. 10, 16).
+
+    Subclasses hold ``controller`` and a NamedTuple state with a field ``q``, and cache ``W`` in ``sets``.
+    """
+
+    controller: HybridController
+
+    def jump(self, t: float, s: Any, mask: np.ndarray, cache: Any) -> tuple[Any, np.ndarray, np.ndarray, Any]:
+        q, in_C, in_D = synergy.jump_where(cache.W, s.q, mask, self.controller.delta)
+        return s._replace(q=q), in_C, in_D, cache
+
+
+class ClosedLoop(ChartSwitching):
     """The hybrid closed loop (13), (20) or (26) for ``controller`` on ``group``."""
 
     def __init__(self, controller: HybridController, group: Group,
@@ -89,10 +102,6 @@ class ClosedLoop(HybridSystem):
         measured = self._measure(s.x)
         W, beta = self.controller.potentials(measured)
         return (*synergy.sets(W, s.q, self.controller.delta), _Cache(measured, W, beta))
-
-    def jump(self, t: float, s: LoopState, mask: np.ndarray, cache: _Cache):
-        q, in_C, in_D = synergy.jump_where(cache.W, s.q, mask, self.controller.delta)
-        return s._replace(q=q), in_C, in_D, cache
 
     def flow(self, t: float, s: LoopState, dt: float, cache: _Cache):
         u = self.controller.feedback(cache.measured, s.q, cache.beta, s.xi)

@@ -16,9 +16,9 @@ from gimbal_ctl.control.controller import LAWS
 from gimbal_ctl.control.gimbal import rotation_from_angles
 
 from .hybrid import SolverConfig
-from .montecarlo import KinematicTask, format_table, run_montecarlo, statistics
+from .montecarlo import KinematicTask, Task, format_table, run_montecarlo, statistics
 from .plots import plot_histograms, plot_trace
-from .run import simulate_batch, summary
+from .run import BatchResult, simulate_batch, summary
 from .scenarios import initial_attitudes, make_controller
 
 GAIN_OPTIONS = ("kx", "kxi", "delta", "bound")
@@ -106,19 +106,28 @@ def simulate_kinematic(args: argparse.Namespace) -> int:
 TARGETS: dict[str, Callable[[argparse.Namespace], int]] = {"so3": simulate_kinematic, "so2": simulate_kinematic}
 
 
-def montecarlo_so3(args: argparse.Namespace) -> int:
-    """``montecarlo so3``: uniform attitudes plus the hard set (angle exactly pi)."""
+def check_samples(args: argparse.Namespace) -> None:
+    """``--samples`` must hold the hard set's 13 special axes."""
     if args.samples < 13:
         raise SystemExit("error: --samples must be at least 13 (the hard set has 13 special axes)")
+
+
+def run_with_workers(task: Task, initial: np.ndarray, args: argparse.Namespace) -> BatchResult:
+    """``run_montecarlo`` in this process (``--workers 1``) or on a pool of ``--workers`` processes."""
+    if args.workers > 1:
+        with ProcessPoolExecutor(args.workers) as pool:
+            return run_montecarlo(task, initial, pool, chunk_size=args.chunk, seed=args.seed)
+    return run_montecarlo(task, initial, None, chunk_size=args.chunk, seed=args.seed)
+
+
+def montecarlo_so3(args: argparse.Namespace) -> int:
+    """``montecarlo so3``: uniform attitudes plus the hard set (angle exactly pi)."""
+    check_samples(args)
     x0 = initial_attitudes(args.samples, np.random.default_rng(args.seed), args.pi_fraction)
     config = SolverConfig(dt=step_size(args), duration=args.duration)
     task = KinematicTask("so3", args.law, args.atlas, gains_from_args(args), config,
                          xi0_std=args.xi0_std)
-    if args.workers > 1:
-        with ProcessPoolExecutor(args.workers) as pool:
-            result = run_montecarlo(task, x0, pool, chunk_size=args.chunk, seed=args.seed)
-    else:
-        result = run_montecarlo(task, x0, None, chunk_size=args.chunk, seed=args.seed)
+    result = run_with_workers(task, x0, args)
     stats = statistics(result)
     title = f"montecarlo so3: {args.law} law, {args.atlas} atlas, {args.samples} samples, {args.duration:g} s"
     print(format_table(stats, title))

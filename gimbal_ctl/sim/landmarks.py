@@ -31,7 +31,8 @@ from gimbal_ctl.control.se3_tracking import (
     error_velocity,
 )
 
-from .hybrid import HybridArc, HybridSystem, SolverConfig, solve
+from .closed_loop import ChartSwitching
+from .hybrid import HybridArc, SolverConfig, solve
 from .recorders import SummaryRecorder
 from .scenarios import initial_attitudes
 from .vehicle_trace import VehicleTrace
@@ -103,7 +104,7 @@ class _Cache:
     beta: np.ndarray
 
 
-class LandmarkLoop(HybridSystem):
+class LandmarkLoop(ChartSwitching):
     """Vehicle ``plant`` + landmark ``sensor`` + error (82) + hybrid ``controller`` on SE(3) tracking ``trajectory``.
 
     The order follows the law: the second-order law drives a dynamic plant (inputs n, f, with inertia model
@@ -130,10 +131,6 @@ class LandmarkLoop(HybridSystem):
         Me = self.landmarks.error(self.sensor.measure(s.plant.M), ref.Md, project=self.project)
         W, beta = self.controller.potentials(Me)
         return (*synergy.sets(W, s.q, self.controller.delta), _Cache(ref, Me, W, beta))
-
-    def jump(self, t: float, s: LoopState, mask: np.ndarray, cache: _Cache):
-        q, in_C, in_D = synergy.jump_where(cache.W, s.q, mask, self.controller.delta)
-        return s._replace(q=q), in_C, in_D, cache
 
     def flow(self, t: float, s: LoopState, dt: float, cache: _Cache):
         ref, Me, x = cache.ref, cache.Me, s.plant

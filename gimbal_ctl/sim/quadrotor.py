@@ -28,7 +28,8 @@ from gimbal_ctl.control.controller import HybridController
 from gimbal_ctl.control.position import PositionController
 from gimbal_ctl.control.quadrotor_yaw import yaw_error, yaw_rate
 
-from .hybrid import HybridArc, HybridSystem, SolverConfig, solve
+from .closed_loop import ChartSwitching
+from .hybrid import HybridArc, SolverConfig, solve
 from .recorders import SummaryRecorder
 from .vehicle_trace import VehicleTrace
 
@@ -97,7 +98,7 @@ class _Cache:
     beta: np.ndarray
 
 
-class QuadrotorLoop(HybridSystem):
+class QuadrotorLoop(ChartSwitching):
     """Plant of eq. (50) + ``position`` loop + hybrid yaw ``controller`` (on ``AngleAtlas``) tracking ``reference``."""
 
     def __init__(self, plant: Plant, controller: HybridController, position: PositionController,
@@ -123,10 +124,6 @@ class QuadrotorLoop(HybridSystem):
         Rz = yaw_error(s.plant.R, ref.rd)
         W, beta = self.controller.potentials(Rz)
         return (*synergy.sets(W, s.q, self.controller.delta), _Cache(ref, Rz, W, beta))
-
-    def jump(self, t: float, s: LoopState, mask: np.ndarray, cache: _Cache):
-        q, in_C, in_D = synergy.jump_where(cache.W, s.q, mask, self.controller.delta)
-        return s._replace(q=q), in_C, in_D, cache
 
     def flow(self, t: float, s: LoopState, dt: float, cache: _Cache):
         ref, x = cache.ref, s.plant

@@ -17,7 +17,6 @@ with 1 cm landmark noise unless ``--noise`` is given) and ``fixed-target`` (Md c
 from __future__ import annotations
 
 import argparse
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,7 +32,7 @@ from . import commands
 from . import landmarks as lm_sim
 from . import quadrotor as quad_sim
 from .hybrid import SolverConfig
-from .montecarlo import format_table, run_montecarlo, statistics
+from .montecarlo import format_table, statistics
 from .plots import plot_histograms
 from .run import BatchResult, summary
 from .scenarios import make_controller
@@ -158,16 +157,11 @@ class LandmarkTask:
 
 def montecarlo_se3(args: argparse.Namespace) -> int:
     """``montecarlo se3``: initial errors with the hard set (angle pi, |pe| = max offset) and uniform poses."""
-    if args.samples < 13:
-        raise SystemExit("error: --samples must be at least 13 (the hard set has 13 special axes)")
+    commands.check_samples(args)
     Me0 = lm_sim.initial_errors(args.samples, np.random.default_rng(args.seed), args.max_offset, args.pi_fraction)
     config = SolverConfig(dt=commands.step_size(args), duration=args.duration)
     task = LandmarkTask(args.law, args.atlas, commands.gains_from_args(args), config, args.noise or 0.0)
-    if args.workers > 1:
-        with ProcessPoolExecutor(args.workers) as pool:
-            result = run_montecarlo(task, Me0, pool, chunk_size=args.chunk, seed=args.seed)
-    else:
-        result = run_montecarlo(task, Me0, None, chunk_size=args.chunk, seed=args.seed)
+    result = commands.run_with_workers(task, Me0, args)
     stats = statistics(result)
     title = (f"montecarlo se3: {args.law} law, {args.atlas} atlas, {args.samples} samples, {args.duration:g} s, "
              f"landmark noise {args.noise or 0.0:g} m")
