@@ -96,7 +96,7 @@ class ControlLoop:
         self.t_reference = math.nan  # grid time at which the reference started (nan: not yet)
         self.Rd = np.eye(3)
         self.w_d = np.zeros(3)
-        self.rates = np.zeros(3)  # last commanded lambda_dot, rad/s (calibrated frame)
+        self.rates = [0.0, 0.0, 0.0]  # last commanded lambda_dot, rad/s (calibrated frame)
         self.latency = LatencyStats()  # s: receipt of the last feedback frame -> command sent
         self.gimbal_lock = False
         self.rate_limited_cycles = 0
@@ -120,7 +120,7 @@ class ControlLoop:
     def _apply_config(self, config: Config) -> None:
         self.config = config
         lim = config.limits
-        self._signs = np.array([a.sign for a in config.axes])
+        self._signs = [float(a.sign) for a in config.axes]
         self._ranges = [(i, r[0], r[1]) for i, r in enumerate(lim.joint_range) if r is not None]
         self._t_small = np.full(3, time.monotonic())  # stall detection: last time each command was small
 
@@ -243,21 +243,22 @@ class ControlLoop:
                             abs(math.cos(lam[1])), lim.min_cos)
             else:
                 log.info("left the gimbal-lock region")
-        rates = motor_rates(lam, w_b, lim.min_cos)
-        if np.max(np.abs(rates)) > lim.motor_rate:
+        rates = motor_rates(lam, w_b, lim.min_cos).tolist()  # three Python floats: cheaper than numpy scalars
+        top = lim.motor_rate
+        if max(abs(r) for r in rates) > top:
             self.rate_limited_cycles += 1
-            np.clip(rates, -lim.motor_rate, lim.motor_rate, out=rates)
+            rates = [min(max(r, -top), top) for r in rates]
         for i, low, high in self._ranges:
             if (lam[i] >= high and rates[i] > 0.0) or (lam[i] <= low and rates[i] < 0.0):
                 rates[i] = 0.0
         self.rates = rates
         if self._stalled(now, rates, lim.stall_rate, lim.stall_time):
             return
-        self._send_rates((rates * self._signs).tolist())
+        self._send_rates([r * s for r, s in zip(rates, self._signs, strict=True)])
         if t_rx > 0.0:
             self.latency.add(time.monotonic() - t_rx)
 
-    def _stalled(self, now: float, rates: np.ndarray, stall_rate: float, stall_time: float) -> bool:
+    def _stalled(self, now: float, rates: list[float], stall_rate: float, stall_time: float) -> bool:
         small = self._t_small
         for a in self.feedback.axes:
             i = a.index
@@ -310,7 +311,7 @@ class ControlLoop:
         self._zero_and_disable()
         self.fault, self.fault_auto = cause, auto
         self.faults_total += 1
-        self.rates = np.zeros(3)
+        self.rates = [0.0, 0.0, 0.0]
         self.reference = None  # after a fault, enable holds the attitude found then; no old motion resumes
         self._set_mode(Mode.FAULT, cause + ("; recovers automatically" if auto else "; needs `gimbal-ctl enable`"))
 
@@ -379,13 +380,13 @@ class ControlLoop:
             if self.adapter.connected:
                 self.adapter.send(fp.encode_estop())
             self.reference = None
-            self.rates = np.zeros(3)
+            self.rates = [0.0, 0.0, 0.0]
             self._set_mode(Mode.STOPPED, "e-stop requested")
             return "e-stop sent; every axis stops at once (`gimbal-ctl enable` to resume)"
         if isinstance(request, Disable):
             self._zero_and_disable()
             if mode in (Mode.ENABLING, Mode.TRACKING):
-                self.rates = np.zeros(3)
+                self.rates = [0.0, 0.0, 0.0]
                 self._set_mode(Mode.IDLE, "disable requested")
             return f"disable sent; mode {self.mode.value}"
         if isinstance(request, Reload):
@@ -454,7 +455,7 @@ class ControlLoop:
             "error_deg": round(math.degrees(tracker.error_angle), 4) if tracking else None,
             "chart_q": tracker.q,
             "jumps": tracker.jumps,
-            "motor_rates": np.round(self.rates, 5).tolist(),
+            "motor_rates": [round(r, 5) for r in self.rates],
             "gimbal_lock": bool(near_gimbal_lock(lam, self.config.limits.min_cos)),
             "rate_limited_cycles": self.rate_limited_cycles,
             "axes": axes,
