@@ -118,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"starting virtual-gimbal (socketcand hub on 127.0.0.1:{port}) and gimbal-ctl serve ...")
         emulator = subprocess.Popen([sys.executable, "-m", "virtual_gimbal.cli", "--interface", "socketcand",
                                      "--channel", "vcan0", "--serve", f"127.0.0.1:{port}", "--state-file",
-                                     str(state_file), "--log-level", "WARNING"],
+                                     # 5 ms: the sampled true attitude lags Rd(t) by at most ~0.15 deg
+                                     str(state_file), "--state-period", "0.005", "--log-level", "WARNING"],
                                     stdout=subprocess.PIPE, stderr=logs[0], text=True)
         procs.append(emulator)
         if "serving socketcand" not in (emulator.stdout.readline() if emulator.stdout else ""):
@@ -179,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
 def _table(samples: list[dict[str, Any]]) -> str:
     rows = [f"{'phase':<20} {'time [s]':>8} {'to 1 deg [s]':>12} {'final true err [deg]':>20} {'max err [deg]':>13} "
             f"{'jumps':>5} {'peak |rate| [rad/s]':>19} {'modes':<28}",
-            "(true err: emulator state vs Rd; to 1 deg: from the CLI call until the true error < 1 deg; max err: "
+            "(true err: emulator state vs Rd; to 1 deg: from the CLI call until the true error stays < 1 deg; max err: "
             "the daemon's own tracking error after the first 1.5 s)"]
     for phase in dict.fromkeys(s["phase"] for s in samples):
         part = [s for s in samples if s["phase"] == phase]
@@ -189,7 +190,9 @@ def _table(samples: list[dict[str, Any]]) -> str:
         rates = max((max(map(abs, s["status"]["motor_rates"])) for s in part), default=0.0)
         modes = "/".join(dict.fromkeys(s["status"]["mode"] for s in part))
         final = f"{errors[-1]:.4f}" if errors else "-"
-        reached = next((p["t"] - part[0]["t"] for p in part if (e := _true_error_deg(p)) is not None and e < 1.0), None)
+        timed = [(p["t"], e) for p in part if (e := _true_error_deg(p)) is not None]
+        last_above = max((t for t, e in timed if e >= 1.0), default=-math.inf)
+        reached = next((t - part[0]["t"] for t, e in timed if e < 1.0 and t > last_above), None)
         to_1deg = "-" if reached is None else f"{reached:.2f}"
         peak = f"{max(own):.3f}" if own else "-"
         rows.append(f"{phase:<20} {part[-1]['t'] - part[0]['t']:>8.2f} {to_1deg:>12} {final:>20} {peak:>13} "
