@@ -68,6 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--feedback-hz", type=float, default=500.0)
     p.add_argument("--heartbeat-hz", type=float, default=20.0)
     p.add_argument("--tau", type=float, default=0.01, help="motor velocity time constant, s")
+    p.add_argument("--roll-stop", type=float, metavar="RAD",
+                   help="roll mechanical stops at +-RAD (default 0.8; up to pi/2 reaches gimbal lock)")
     p.add_argument("--noise-std", type=float, default=0.0, help="encoder noise, rad")
     p.add_argument("--watchdog-timeout", type=float, default=0.1, help="boot default, s (0 = off)")
     p.add_argument("--spin-us", type=float, default=200.0,
@@ -105,7 +107,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         angles = [math.radians(a) for a in args.initial_euler] if args.degrees else args.initial_euler
         config = EmulatorConfig.default(
             args.nodes, initial_angles=angles, feedback_hz=args.feedback_hz, heartbeat_hz=args.heartbeat_hz,
-            tau=args.tau, noise_std=args.noise_std, watchdog_timeout=args.watchdog_timeout)
+            tau=args.tau, noise_std=args.noise_std, watchdog_timeout=args.watchdog_timeout, roll_stop=args.roll_stop)
     except (FaultConfigError, ValueError) as exc:
         print(f"virtual-gimbal: error: {exc}", file=sys.stderr)
         return 2

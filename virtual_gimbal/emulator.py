@@ -26,7 +26,9 @@ from virtual_gimbal.faults import MOTOR_FAULT_BITS, FaultInjector, FaultSpec, Fa
 from virtual_gimbal.firmware import AxisConfig, AxisFirmware
 from virtual_gimbal.plants.gimbal import AXIS_NAMES, Joint, JointConfig, attitude
 
-# Default soft joint limits (firmware, settable) and mechanical stops (plant) per axis, rad.
+# Default soft joint limits (firmware, settable) and mechanical stops (plant) per axis, rad. The soft limit sits
+# SOFT_MARGIN inside the stop.
+SOFT_MARGIN = 0.1
 DEFAULT_JOINT_LIMITS: dict[str, tuple[tuple[float, float] | None, tuple[float, float] | None]] = {
     "pitch": ((-1.5, 1.5), (-1.6, 1.6)),
     "roll": ((-0.7, 0.7), (-0.8, 0.8)),
@@ -61,16 +63,27 @@ class EmulatorConfig:
         counts_per_rev: int = 2**17,
         watchdog_timeout: float = 0.1,
         boot_time: float = 0.1,
+        roll_stop: float | None = None,
     ) -> EmulatorConfig:
-        """The standard gimbal: pitch +-1.5 rad (stops +-1.6), roll +-0.7 (stops +-0.8), yaw continuous."""
+        """The standard gimbal: pitch +-1.5 rad (stops +-1.6), roll +-0.7 (stops +-0.8), yaw continuous.
+
+        ``roll_stop`` moves the roll stops to +-roll_stop (soft limits ``SOFT_MARGIN`` inside), e.g. up to
+        pi/2 to reach gimbal lock (cos roll = 0), which the standard roll range keeps away from.
+        """
         if len(nodes) != 3:
             raise ValueError(f"need three node ids (pitch, roll, yaw), got {list(nodes)}")
+        limits = dict(DEFAULT_JOINT_LIMITS)
+        if roll_stop is not None:
+            if not SOFT_MARGIN < roll_stop <= math.pi:
+                raise ValueError(f"roll stop must be in ({SOFT_MARGIN}, pi] rad, got {roll_stop}")
+            soft = roll_stop - SOFT_MARGIN
+            limits["roll"] = ((-soft, soft), (-roll_stop, roll_stop))
         axes = tuple(
             AxisConfig(
                 node=node,
-                joint=JointConfig(tau=tau, stops=DEFAULT_JOINT_LIMITS[name][1], counts_per_rev=counts_per_rev,
+                joint=JointConfig(tau=tau, stops=limits[name][1], counts_per_rev=counts_per_rev,
                                   noise_std=noise_std),
-                joint_limits=DEFAULT_JOINT_LIMITS[name][0],
+                joint_limits=limits[name][0],
                 watchdog_timeout=watchdog_timeout, feedback_hz=feedback_hz, heartbeat_hz=heartbeat_hz,
                 boot_time=boot_time,
             )

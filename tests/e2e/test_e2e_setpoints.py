@@ -15,21 +15,22 @@ TILTED = np.array([math.sin(math.radians(30)), 0.0, math.cos(math.radians(30))])
 
 
 def _case(name):
-    """(initial joint angles [rad], target joint angles [deg], daemon config overrides)."""
+    """(initial joint angles [rad], target joint angles [deg], emulator arguments, daemon config overrides)."""
     if name == "yaw-180":
-        return (0.0, 0.0, math.pi), (0.0, 0.0, 0.0), {}
+        return (0.0, 0.0, math.pi), (0.0, 0.0, 0.0), (), {}
     if name == "pi-about-tilted-axis":
         target = np.degrees(angles_from_rotation(so3.half_turn(TILTED)))  # R0 = I, Rd = R(n, pi)
-        return (0.0, 0.0, 0.0), tuple(target), {}
-    # near gimbal lock: the emulated roll stops at +-0.8 rad, so the lock region is widened to |cos roll| < 0.85
-    # (|roll| > 31.8 deg); the start at roll 0.65 rad is inside it and the rate map is regularised there
-    return (0.3, 0.65, 0.0), (-20.0, -25.0, 120.0), {"limits": {"min_cos": 0.85}}
+        return (0.0, 0.0, 0.0), tuple(target), (), {}
+    # near gimbal lock: roll 1.53 rad = 87.7 deg, |cos roll| = 0.041 < the default min_cos 0.05, so the rate map
+    # starts regularised; the emulated roll stops are moved out to +-1.6 rad and the daemon's roll range with them
+    ranges = {"pitch": [-1.5, 1.5], "roll": [-1.55, 1.55], "yaw": None}
+    return (0.3, 1.53, 0.0), (-20.0, -25.0, 120.0), ("--roll-stop", "1.6"), {"limits": {"joint_range": ranges}}
 
 
 @pytest.mark.parametrize("name", ["yaw-180", "pi-about-tilted-axis", "near-gimbal-lock"])
 def test_hard_start_reaches_the_setpoint(stack, name):
-    initial, target_deg, overrides = _case(name)
-    stack.start_emulator(initial_rad=initial)
+    initial, target_deg, emulator_args, overrides = _case(name)
+    stack.start_emulator(*emulator_args, initial_rad=initial)
     stack.start_daemon(**overrides)
     Rd = rotation_from_angles(np.radians(target_deg))
     R0 = rotation_from_angles(np.array(initial))

@@ -78,3 +78,14 @@ def test_emulator_noise_is_reproducible_with_a_seed() -> None:
         runs.append([fb.angle for _, fb in decoded(h.out, fp.Feedback, 1)])
     assert runs[0] == runs[1] != runs[2]
     assert 5e-4 < float(np.std(runs[0])) < 2e-3
+
+
+def test_roll_stops_can_be_moved_out_to_gimbal_lock() -> None:
+    standard = EmulatorConfig.default()
+    wide = EmulatorConfig.default(roll_stop=math.pi / 2)
+    assert standard.axes[1].joint.stops == (-0.8, 0.8)
+    assert wide.axes[1].joint.stops == (-math.pi / 2, math.pi / 2)
+    assert wide.axes[1].joint_limits == pytest.approx((-math.pi / 2 + 0.1, math.pi / 2 - 0.1))
+    assert wide.axes[0].joint.stops == standard.axes[0].joint.stops  # pitch and yaw unchanged
+    with pytest.raises(ValueError, match="roll stop"):
+        EmulatorConfig.default(roll_stop=0.05)
