@@ -26,16 +26,6 @@ def compose(R: np.ndarray, p: np.ndarray) -> np.ndarray:
     return M
 
 
-def rotation_part(M: np.ndarray) -> np.ndarray:
-    """R of M."""
-    return M[..., :3, :3]
-
-
-def translation_part(M: np.ndarray) -> np.ndarray:
-    """p of M."""
-    return M[..., :3, 3]
-
-
 def inverse(M: np.ndarray) -> np.ndarray:
     """``M^-1 = [[R^T, -R^T p], [0, 1]]`` (eq. 78)."""
     Rt = np.swapaxes(M[..., :3, :3], -1, -2)

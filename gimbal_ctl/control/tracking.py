@@ -36,7 +36,6 @@ class AttitudeTracker:
     controller: HybridController
     q: int | None = None
     jumps: int = 0
-    last_potential: float = float("nan")
     last_error: np.ndarray = field(default_factory=lambda: np.full((3, 3), np.nan))
 
     def __post_init__(self) -> None:
@@ -57,6 +56,5 @@ class AttitudeTracker:
         step = self.controller.step(Re, self.q)
         self.jumps += int(step.jumped)
         self.q = int(step.q)
-        self.last_potential = float(step.potential)
         self.last_error = Re
         return step.u if w_d is None else body_rate(step.u, Re, np.asarray(w_d, dtype=float))
